@@ -1,0 +1,194 @@
+"""Compiled fast paths of the model: CasADi C code, compiled once and cached on disk.
+
+The hot functions (forward and inverse dynamics, M, C, D, g, the bias forces and the
+simulation state derivative) are built as CasADi SX functions from the same model code,
+written to C with CasADi's code generator, compiled with the system C compiler and loaded
+with ``casadi.external``.  The shared object is cached under ``$UVMS_OPT_CACHE`` (default
+``~/.cache/uvms_opt``) by a hash of the generated C source, so any change of the model
+gives a new file.  Without a working compiler the interpreted SX functions are used
+instead, silently (``CompiledModel.compiled`` says which).
+
+:class:`FastFunction` calls a function through ``Function.buffer()``: preset numpy input
+and output buffers, no per-call conversion (about 1 us instead of 35 us for numpy
+arguments).
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+_CFLAGS = ["-O3", "-fPIC", "-shared", "-fno-fast-math"]
+
+
+def build_functions(model) -> dict[str, ca.Function]:
+    """Named SX ``ca.Function`` objects of the model's hot paths."""
+    n, nv = model.n_joints, model.nv
+    q = ca.SX.sym("q", n)
+    eta = ca.SX.sym("eta", 6)
+    zeta = ca.SX.sym("zeta", nv)
+    zd = ca.SX.sym("zeta_dot", nv)
+    tau = ca.SX.sym("tau", nv)
+    cur = ca.SX.sym("current", 3)
+    x = ca.SX.sym("x", 12 + 2 * n)
+    F = ca.Function
+    pe, Re = model.end_effector_pose(q, eta)
+    return {
+        "forward_dynamics": F("forward_dynamics", [q, eta, zeta, tau, cur],
+                              [model.forward_dynamics(q, eta, zeta, tau, cur)],
+                              ["q", "eta", "zeta", "tau", "current"], ["zeta_dot"]),
+        "inverse_dynamics": F("inverse_dynamics", [q, eta, zeta, zd, cur],
+                              [model.inverse_dynamics(q, eta, zeta, zd, cur)],
+                              ["q", "eta", "zeta", "zeta_dot", "current"], ["tau"]),
+        "bias_forces": F("bias_forces", [q, eta, zeta, cur], [model.bias_forces(q, eta, zeta, cur)],
+                         ["q", "eta", "zeta", "current"], ["n"]),
+        "mass_matrix": F("mass_matrix", [q], [model.mass_matrix(q)], ["q"], ["M"]),
+        "coriolis_matrix": F("coriolis_matrix", [q, zeta], [model.coriolis_matrix(q, zeta)],
+                             ["q", "zeta"], ["C"]),
+        "damping_matrix": F("damping_matrix", [q, zeta], [model.damping_matrix(q, zeta)], ["q", "zeta"], ["D"]),
+        "restoring_forces": F("restoring_forces", [q, eta], [model.restoring_forces(q, eta)], ["q", "eta"], ["g"]),
+        "state_derivative": F("state_derivative", [x, tau, cur], [model.state_derivative(x, tau, cur)],
+                              ["x", "tau", "current"], ["x_dot"]),
+        "end_effector_pose": F("end_effector_pose", [q, eta], [pe, Re], ["q", "eta"], ["position", "rotation"]),
+    }
+
+
+def cache_dir() -> Path:
+    """Where compiled models are kept (``$UVMS_OPT_CACHE`` or ``~/.cache/uvms_opt``)."""
+    return Path(os.environ.get("UVMS_OPT_CACHE", Path.home() / ".cache" / "uvms_opt"))
+
+
+def _compiler() -> str | None:
+    return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+
+
+def compile_functions(functions: list[ca.Function], tag: str) -> tuple[dict[str, ca.Function], bool, str]:
+    """Generate, compile (or reuse from the cache) and load ``functions``.
+
+    Returns ``(by_name, compiled, reason)``; on any failure the interpreted functions are
+    returned with ``compiled=False`` and the reason.
+    """
+    interpreted = {f.name(): f for f in functions}
+    cg = ca.CodeGenerator(f"{tag}.c", {"with_header": False})
+    for f in functions:
+        cg.add(f)
+    src = cg.dump()
+    key = hashlib.sha256((src + ca.__version__ + platform.machine() + " ".join(_CFLAGS)).encode()).hexdigest()[:20]
+    d = cache_dir()
+    so = d / f"{tag}_{key}.so"
+    try:
+        if not so.exists():
+            cc = _compiler()
+            if cc is None:
+                return interpreted, False, "no C compiler found"
+            d.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=d) as tmp:
+                c_file = Path(tmp) / f"{tag}.c"
+                c_file.write_text(src)
+                out = Path(tmp) / "out.so"
+                r = subprocess.run([cc, *_CFLAGS, "-o", str(out), str(c_file), "-lm"],
+                                   capture_output=True, text=True)
+                if r.returncode != 0:
+                    return interpreted, False, f"compiler failed: {r.stderr.strip()[:200]}"
+                os.replace(out, so)  # atomic: concurrent builders never see half a file
+        loaded = {name: ca.external(name, str(so)) for name in interpreted}
+        return loaded, True, str(so)
+    except (OSError, RuntimeError) as e:
+        return interpreted, False, f"{type(e).__name__}: {e}"
+
+
+class FastFunction:
+    """Call a ``ca.Function`` with minimal overhead through its buffer interface.
+
+    ``f(a, b, ...)`` copies the arguments into preset float64 buffers, evaluates, and
+    returns the outputs as numpy arrays (copies; vectors 1-D, matrices 2-D).  For the lowest
+    overhead write into ``f.inputs[i]`` in place, call ``f.eval()`` and read ``f.outputs[i]``.
+    For a mapped (batched) function inputs and outputs are ``(batch, dim)`` arrays.
+    """
+
+    def __init__(self, fn: ca.Function, batch: int | None = None):
+        self.function = fn
+        self.batch = batch
+        self.name = fn.name()
+        self._buf, self._eval = fn.buffer()
+        self.inputs, self.outputs, self._shapes = [], [], []
+        for i in range(fn.n_in()):
+            a = np.zeros(self._shape(fn.size_in(i)))
+            self._buf.set_arg(i, memoryview(a))
+            self.inputs.append(a)
+        for i in range(fn.n_out()):
+            shp = self._shape(fn.size_out(i))
+            a = np.zeros(shp[::-1] if len(shp) == 2 and batch is None else shp)
+            self._buf.set_res(i, memoryview(a))
+            self.outputs.append(a)
+            self._shapes.append(shp)
+
+    def _shape(self, size):
+        r, c = size
+        if self.batch is not None:
+            return (self.batch, r * c // self.batch)
+        return (r,) if c == 1 else (r, c)
+
+    def eval(self):
+        """Evaluate on the current input buffers."""
+        self._eval()
+
+    def __call__(self, *args):
+        for buf, a in zip(self.inputs, args):
+            np.copyto(buf, a)
+        self._eval()
+        if self.batch is None:
+            # CasADi stores matrices column-major: the output buffer holds the transpose
+            return tuple(o.T.copy() if o.ndim == 2 else o.copy() for o in self.outputs) \
+                if len(self.outputs) > 1 else (self.outputs[0].T.copy() if self.outputs[0].ndim == 2
+                                               else self.outputs[0].copy())
+        return tuple(o.copy() for o in self.outputs) if len(self.outputs) > 1 else self.outputs[0].copy()
+
+
+class CompiledModel:
+    """The model's hot paths as fast callables.
+
+    Attributes are :class:`FastFunction` objects named like the model methods
+    (``forward_dynamics``, ``inverse_dynamics``, ``bias_forces``, ``mass_matrix``,
+    ``coriolis_matrix``, ``damping_matrix``, ``restoring_forces``, ``state_derivative``,
+    ``end_effector_pose``); their arguments always include ``current`` where the model method
+    has it (pass it explicitly).  ``compiled`` is False when the interpreted fallback is in use,
+    with ``reason``.
+
+    Parameters
+    ----------
+    model : UVMSModel
+    compile : bool
+        False: skip the compiler and use the interpreted functions.
+    """
+
+    def __init__(self, model, compile: bool = True):
+        self.model = model
+        self.interpreted = model.functions
+        fns = list(self.interpreted.values())
+        if compile:
+            self.functions, self.compiled, self.reason = compile_functions(fns, "uvms_model")
+        else:
+            self.functions, self.compiled, self.reason = dict(self.interpreted), False, "compile=False"
+        for name, f in self.functions.items():
+            setattr(self, name, FastFunction(f))
+        self._batched: dict = {}
+
+    def batched(self, name: str, batch: int) -> FastFunction:
+        """A batched version of function ``name`` over ``batch`` states (serial map, compiled
+        when the compiler works); inputs and outputs ``(batch, dim)``."""
+        key = (name, batch)
+        if key not in self._batched:
+            mapped = self.interpreted[name].map(batch)
+            if self.compiled:
+                fns, ok, _ = compile_functions([mapped], f"uvms_{name}_x{batch}")
+                mapped = fns[mapped.name()]
+            self._batched[key] = FastFunction(mapped, batch=batch)
+        return self._batched[key]
