@@ -70,8 +70,11 @@ def test_mass_matrix_spd_and_damping_psd(name):
 
 def test_damping_definite_with_skin_friction():
     """With linear skin friction on every link and linear vehicle damping in every DOF, D > 0
-    even at rest; without skin friction the joint block of D vanishes at rest."""
+    even at rest; without skin friction the joint block of D vanishes at rest.  Strip theory,
+    because drag lumped at the centre of mass cannot damp a link turning about an axis through
+    that centre (MODEL_NOTES.md); spin about the cylinder axis is damped by skin friction."""
     def add_friction(raw):
+        raw["manipulator"]["drag_model"] = "strip"
         raw["vehicle"]["linear_damping"] = [10, 10, 10, 1, 1, 1]
         for lk in raw["manipulator"]["links"]:
             lk["skin_friction"] = [0.5, 2.0, 2.0]
@@ -126,8 +129,8 @@ def test_interaction_wrench_closes_vehicle_equation(name):
     gr = -np.concatenate([fg, np.cross(m.vehicle_cog, R.T @ [0, 0, W]) + np.cross(m.vehicle_cob, R.T @ [0, 0, -Bf])])
     vehicle_alone = I_rb @ nud + Crb @ nu + I_a @ nurd + Ca @ nur + Dr @ nur + gr
     assert_close(tau[:6], vehicle_alone + sigma, 1e-10, "tau_r = vehicle + sigma")
-    # a still arm on a still vehicle loads it with its weight minus buoyancy only
+    # a still arm on a still vehicle: the vehicle holds up its weight minus buoyancy, no more
     zero = np.zeros(m.nv)
     s0 = m.interaction_wrench(q, eta, zero, zero, current=np.zeros(3))
-    wb = m.weight_and_buoyancy()["arm"]
-    assert_close(np.linalg.norm(s0[:3]), wb[0] - wb[1], 1e-10)
+    wa, ba = m.weight_and_buoyancy()["arm"]
+    assert_close(s0[:3], -(wa - ba) * (R.T @ np.array([0.0, 0.0, 1.0])), 1e-10, "static load")

@@ -58,6 +58,7 @@ class DragPoint:
     quad_area: float  #: 1/2 rho (2 r L w): multiply by C_D for the cross-flow terms, kg/m
     cd: float | None  #: fixed cross-flow C_D, or None for Table 1 by Reynolds number
     lin: np.ndarray  #: (3,) linear skin friction w D_S, N s/m
+    spin: float  #: skin-friction moment about the axis per spin rate, w D_S,axial r^2 (N m s/rad)
     diameter: float  #: m
     viscosity: float  #: m^2/s
 
@@ -80,6 +81,7 @@ def drag_points(link, rho: float, viscosity: float, model: str, n_points: int) -
             quad_axial=0.5 * rho * link.axial_drag_coefficient * math.pi * cyl.radius**2 * w,
             quad_area=0.5 * rho * 2.0 * cyl.radius * cyl.length * w,
             cd=link.drag_coefficient, lin=np.asarray(link.skin_friction, float) * w,
+            spin=float(link.skin_friction[0]) * cyl.radius**2 * w,
             diameter=2.0 * cyl.radius, viscosity=viscosity))
     return out
 
@@ -104,6 +106,15 @@ def point_damping(B, dp: DragPoint, v_rel):
     return d, P
 
 
+def _spin_matrix(dp: DragPoint) -> np.ndarray:
+    """6x6 skin-friction moment about the cylinder axis for spin: the surface slides at
+    ``w_axial r``, the same shear as axial sliding, so the moment is ``D_S,axial r^2 w_axial``."""
+    a = dp.E[:, 0]
+    K = np.zeros((6, 6))
+    K[3:, 3:] = dp.spin * np.outer(a, a)
+    return K
+
+
 def link_damping_matrix(B, points, v_rel):
     """6x6 symmetric PSD damping matrix of one link about its frame origin (link axes), so that
     the drag + skin-friction wrench needed to move the link is ``D_k(v_rel) v_rel``."""
@@ -111,6 +122,8 @@ def link_damping_matrix(B, points, v_rel):
     for dp in points:
         d, P = point_damping(B, dp, v_rel)
         D = D + P.T @ (B.diag(d) @ P)
+        if dp.spin:
+            D = D + B.asmat(_spin_matrix(dp))
     return D
 
 
@@ -120,4 +133,6 @@ def link_damping_wrench(B, points, v_rel):
     for dp in points:
         d, P = point_damping(B, dp, v_rel)
         w = w + P.T @ (d * (P @ v_rel))
+        if dp.spin:
+            w = w + B.asmat(_spin_matrix(dp)) @ v_rel
     return w

@@ -214,9 +214,10 @@ class UVMSModel:
         return tau
 
     def interaction_wrench(self, q, eta, zeta, zeta_dot, current=None):
-        """The wrench ``sigma`` (6, body frame at CO, [N; N m]) that the manipulator loads the
-        vehicle with, Eqs. (11)-(12): the force and moment the vehicle must transmit through
-        the base to produce the arm's motion.  ``tau_r = (vehicle-alone terms) + sigma``."""
+        """The arm's part ``sigma`` (6, body frame at CO, [N; N m]) of the vehicle equation,
+        Eqs. (11)-(13): the force and moment the vehicle transmits through the manipulator base
+        to move and hold the arm (the arm acts on the vehicle with ``-sigma``), so that
+        ``tau_r = (vehicle-alone terms) + sigma``."""
         _, sigma = self._rnea(q, eta, zeta, zeta_dot, current)
         return sigma
 
