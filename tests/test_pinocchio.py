@@ -10,31 +10,7 @@ from conftest import SHIPPED, assert_close, random_state
 import uvms_opt
 from uvms_opt import spatial as sp
 from uvms_opt.backend import NUMPY as B
-
-
-def pinocchio_model(problem):
-    """Free-flyer vehicle + revolute-z joints placed by the standard DH chain, gravity down (NED)."""
-    veh, man = problem.vehicle, problem.manipulator
-    model = pin.Model()
-    model.gravity = pin.Motion(np.array([0.0, 0.0, problem.environment.gravity]), np.zeros(3))
-    root = model.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "vehicle")
-    model.appendBodyToJoint(root, pin.Inertia(veh.mass, veh.center_of_gravity, veh.inertia), pin.SE3.Identity())
-    parent = root
-    placement = pin.SE3(sp.rpy_matrix(B, *man.base.rpy), np.asarray(man.base.position, float))
-    for lk in man.links:
-        jid = model.addJoint(parent, pin.JointModelRZ(), placement, lk.name)
-        dh = lk.dh
-        Rz = sp.rot_z(B, dh.theta_offset)
-        fixed = pin.SE3(Rz @ sp.rot_x(B, dh.alpha), Rz @ np.array([dh.a, 0.0, dh.d]))
-        # link inertia is given in DH frame k = joint frame * fixed
-        model.appendBodyToJoint(jid, pin.Inertia(lk.mass, lk.center_of_mass, lk.inertia), fixed)
-        parent, placement = jid, fixed
-    return model
-
-
-def pin_config(eta, q):
-    quat = pin.Quaternion(sp.rpy_matrix(B, *eta[3:]))
-    return np.concatenate([eta[:3], quat.coeffs(), q])
+from uvms_opt.oracle import dh_fixed_placement, pinocchio_configuration, pinocchio_model
 
 
 @pytest.mark.parametrize("name", SHIPPED)
@@ -46,7 +22,7 @@ def test_dry_model_matches_pinocchio(name):
     rng = np.random.default_rng(5)
     for _ in range(25):
         q, eta, zeta, zeta_dot = random_state(rng, dry.n_joints)
-        qp = pin_config(eta, q)
+        qp = pinocchio_configuration(eta, q)
         M_pin = pin.crba(model, data, qp).copy()
         M_pin = np.triu(M_pin) + np.triu(M_pin, 1).T
         assert_close(dry.mass_matrix(q), M_pin, 1e-9, "mass matrix")
@@ -54,13 +30,10 @@ def test_dry_model_matches_pinocchio(name):
         assert_close(dry.inverse_dynamics(q, eta, zeta, zeta_dot), tau_pin, 1e-9, "rnea")
         tau = rng.normal(size=dry.nv) * 10
         assert_close(dry.forward_dynamics(q, eta, zeta, tau), pin.aba(model, data, qp, zeta, tau), 1e-9, "aba")
-        # end effector (tool frame = last DH frame for these problems when no offset is given)
+        # end effector: last DH frame, then the tool frame
         pin.forwardKinematics(model, data, qp)
         pe, Re = dry.end_effector_pose(q, eta)
-        last = data.oMi[model.njoints - 1] * pin.SE3(
-            sp.rot_z(B, problem.manipulator.links[-1].dh.theta_offset) @ sp.rot_x(B, problem.manipulator.links[-1].dh.alpha),
-            sp.rot_z(B, problem.manipulator.links[-1].dh.theta_offset) @ np.array(
-                [problem.manipulator.links[-1].dh.a, 0.0, problem.manipulator.links[-1].dh.d]))
+        last = data.oMi[model.njoints - 1] * dh_fixed_placement(problem.manipulator.links[-1].dh)
         tool = last * pin.SE3(sp.rpy_matrix(B, *problem.manipulator.end_effector.rpy),
                               np.asarray(problem.manipulator.end_effector.position, float))
         assert_close(pe, tool.translation, 1e-12, "end-effector position")

@@ -21,5 +21,10 @@ class ProblemError(UVMSError, ValueError):
 
     def __init__(self, file: str, field: str, reason: str):
         self.file, self.field, self.reason = file, field, reason
-        where = f"{file}: {field}" if field else file
-        super().__init__(f"{where}: {reason}")
+        where = f"{_one_line(file)}: {_one_line(field)}" if field else _one_line(file)
+        super().__init__(f"{where}: {_one_line(reason)}")
+
+
+def _one_line(s) -> str:
+    """``s`` with control characters (newlines, ...) escaped, so that a message is one line."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(s))

@@ -186,6 +186,11 @@ class _Table:
         self.used.add(key)
         if key not in self.data:
             if default is _REQUIRED:
+                # a misspelt required key: a close key in this table that the format does not know
+                typo = difflib.get_close_matches(key, [k for k in self.data if k not in _field_names()], n=1,
+                                                 cutoff=0.6)
+                if typo:
+                    self.fail(typo[0], f"unknown field (did you mean {key!r}?)")
                 self.fail(key, "missing required field")
             return default
         return self.data[key]
@@ -199,7 +204,7 @@ class _Table:
             return v
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             self.fail(key, f"expected a number, got {_describe(v)}")
-        v = float(v)
+        v = _float(v)
         if not math.isfinite(v):
             self.fail(key, f"must be finite, got {v}")
         if positive and v <= 0:
@@ -280,6 +285,24 @@ class _Table:
                 self.fail(key, "unknown field" + _suggest(key, sorted(self.used)))
 
 
+def _float(x) -> float:
+    """float(x); an integer too large for a float becomes +-inf (then rejected as not finite)."""
+    try:
+        return float(x)
+    except OverflowError:
+        return math.inf if x > 0 else -math.inf
+
+
+def _field_names() -> frozenset:
+    """Every key the format knows, in any table (the data classes' field names + ``version``)."""
+    import dataclasses
+
+    names = {"version"}
+    for cls in (Environment, Vehicle, DH, Cylinder, Joint, Link, Frame, Manipulator, Thruster, Problem):
+        names.update(f.name for f in dataclasses.fields(cls))
+    return frozenset(names)
+
+
 def _suggest(word, choices) -> str:
     close = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.6)
     return f" (did you mean {close[0]!r}?)" if close else ""
@@ -313,7 +336,10 @@ def _to_array(v):
 
         if not ok(v):
             return None
-        a = np.array(v, dtype=float)
+        def conv(x):
+            return [conv(y) for y in x] if isinstance(x, list) else _float(x)
+
+        a = np.array(conv(v), dtype=float)
         return a if a.dtype != object else None
     except (ValueError, TypeError):
         return None
@@ -334,7 +360,7 @@ def _inertia(t: _Table, key: str) -> np.ndarray:
     return J
 
 
-def _six(t: _Table, key: str, *, diagonal_only=False, definite=False) -> np.ndarray:
+def _six(t: _Table, key: str, *, diagonal_only=False) -> np.ndarray:
     a = t.array_or(key, [(6,), (6, 6)])
     if a.shape == (6,):
         if np.any(a < 0):
@@ -365,7 +391,7 @@ def _frame(t: _Table) -> Frame:
 def _environment(t: _Table) -> Environment:
     env = Environment(
         water_density=t.number("water_density", positive=True),
-        gravity=t.number("gravity", positive=True),
+        gravity=t.number("gravity", nonneg=True),
         kinematic_viscosity=t.number("kinematic_viscosity", positive=True),
         current=t.array("current", (3,), [0.0, 0.0, 0.0]),
         hydrodynamics=t.boolean("hydrodynamics", True),
@@ -528,5 +554,8 @@ def parse_problem(data: dict, *, file: str = "<dict>", text: str = "") -> Proble
     ths = tuple(_thruster(t, i) for i, t in enumerate(top.tables("thrusters")))
     if not ths:
         top.fail("thrusters", "at least one [[thrusters]] entry is required")
+    names = [t.name for t in ths]
+    if len(set(names)) != len(names):
+        top.fail("thrusters", f"thruster names must be unique, got {names}")
     top.finish()
     return Problem(name, desc, env, veh, man, ths, path=file, text=text)
