@@ -49,7 +49,7 @@ def cmd_bench(args) -> int:
 
     problem = load_problem(args.problem)
     say = _progress(not args.json)
-    r = {"model": model_benchmarks(problem, progress=say)}
+    r = {"model": model_benchmarks(problem, progress=say, quick=args.quick)}
     say("done")
     if args.json:
         _print_json(r)
@@ -71,6 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="performance benchmarks (medians, with references)")
     b.add_argument("problem", nargs="?", default=None, help="problem (default: the shipped default)")
     b.add_argument("--json", action="store_true", help="print the figures as one JSON object")
+    b.add_argument("--quick", action="store_true", help="short loops (a smoke run; rough figures)")
     b.set_defaults(func=cmd_bench)
     return p
 

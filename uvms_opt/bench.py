@@ -23,9 +23,11 @@ def per_call_us(fn, calls: int, repeats: int = 7) -> float:
     return statistics.median(times)
 
 
-def model_benchmarks(problem, batch: int = 1000, progress=None) -> dict:
+def model_benchmarks(problem, batch: int = 1000, progress=None, quick: bool = False) -> dict:
     """Forward and inverse dynamics through the compiled fast path, single and batched, and
-    Pinocchio's ``aba``/``rnea`` on the dry model (if ``pin`` is installed), all from Python."""
+    Pinocchio's ``aba``/``rnea`` on the dry model (if ``pin`` is installed), all from Python.
+    ``quick`` shortens the loops (for smoke tests; the figures are then rougher)."""
+    k = 20 if quick else 1
     m = problem.model
     rng = np.random.default_rng(0)
     n = m.n_joints
@@ -38,14 +40,14 @@ def model_benchmarks(problem, batch: int = 1000, progress=None) -> dict:
     out = {"problem": problem.name, "degrees_of_freedom": m.nv, "compiled": cm.compiled}
     say("forward / inverse dynamics")
     fd, idn = cm.forward_dynamics, cm.inverse_dynamics
-    out["forward_dynamics_us"] = per_call_us(lambda: fd(q, eta, zeta, tau, Vc), 20000)
-    out["inverse_dynamics_us"] = per_call_us(lambda: idn(q, eta, zeta, zd, Vc), 20000)
+    out["forward_dynamics_us"] = per_call_us(lambda: fd(q, eta, zeta, tau, Vc), 20000 // k)
+    out["inverse_dynamics_us"] = per_call_us(lambda: idn(q, eta, zeta, zd, Vc), 20000 // k)
     fb = cm.batched("forward_dynamics", batch)
     for i, a in enumerate((q, eta, zeta, tau, Vc)):
         fb.inputs[i][:] = a + 0.01 * rng.standard_normal((batch, a.size))
     out["forward_dynamics_batch"] = batch
-    out["forward_dynamics_batched_us_per_state"] = per_call_us(fb.eval, 200) / batch
-    out["forward_dynamics_numpy_us"] = per_call_us(lambda: m.forward_dynamics(q, eta, zeta, tau, Vc), 50, 5)
+    out["forward_dynamics_batched_us_per_state"] = per_call_us(fb.eval, 200 // k) / batch
+    out["forward_dynamics_numpy_us"] = per_call_us(lambda: m.forward_dynamics(q, eta, zeta, tau, Vc), 50 // k + 1, 5)
     try:
         import pinocchio as pin
 
@@ -58,8 +60,8 @@ def model_benchmarks(problem, batch: int = 1000, progress=None) -> dict:
     pd = pm.createData()
     qp = pinocchio_configuration(eta, q)
     out["pinocchio"] = pin.__version__
-    out["pin_aba_us"] = per_call_us(lambda: pin.aba(pm, pd, qp, zeta, tau), 20000)
-    out["pin_rnea_us"] = per_call_us(lambda: pin.rnea(pm, pd, qp, zeta, zd), 20000)
+    out["pin_aba_us"] = per_call_us(lambda: pin.aba(pm, pd, qp, zeta, tau), 20000 // k)
+    out["pin_rnea_us"] = per_call_us(lambda: pin.rnea(pm, pd, qp, zeta, zd), 20000 // k)
     out["forward_dynamics_vs_pin_aba"] = out["forward_dynamics_us"] / out["pin_aba_us"]
     out["inverse_dynamics_vs_pin_rnea"] = out["inverse_dynamics_us"] / out["pin_rnea_us"]
     return out
