@@ -63,9 +63,11 @@ class DragPoint:
     viscosity: float  #: m^2/s
 
 
-def drag_points(link, rho: float, viscosity: float, model: str, n_points: int) -> list[DragPoint]:
+def drag_points(link, rho: float, viscosity: float, model: str, n_points: int,
+                scale: float = 1.0) -> list[DragPoint]:
     """Drag application points of one link: the centre of mass (``"lumped"``, the paper's model)
-    or Gauss-Legendre points along the cylinder axis (``"strip"``, McMillan, Orin & McGhee 1994)."""
+    or Gauss-Legendre points along the cylinder axis (``"strip"``, McMillan, Orin & McGhee 1994).
+    ``scale`` multiplies every drag and skin-friction coefficient (plant mismatch studies)."""
     cyl = link.cylinder
     E = sp.rotation_from_axis(cyl.axis)
     if model == "lumped":
@@ -76,6 +78,7 @@ def drag_points(link, rho: float, viscosity: float, model: str, n_points: int) -
         wts = list(0.5 * w)
     out = []
     for p, w in zip(pts, wts):
+        w = w * scale
         out.append(DragPoint(
             point=np.asarray(p, float), E=E,
             quad_axial=0.5 * rho * link.axial_drag_coefficient * math.pi * cyl.radius**2 * w,

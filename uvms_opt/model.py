@@ -94,8 +94,11 @@ class UVMSModel:
         The validated problem; the model is immutable and depends on nothing else.
     """
 
-    def __init__(self, problem):
+    def __init__(self, problem, added_mass_scale: float = 1.0, damping_scale: float = 1.0):
+        """``added_mass_scale`` and ``damping_scale`` multiply every added-mass and every
+        damping/drag coefficient (vehicle and links): a perturbed plant for mismatch studies."""
         self.problem = problem
+        self.added_mass_scale, self.damping_scale = float(added_mass_scale), float(damping_scale)
         env, veh, man = problem.environment, problem.vehicle, problem.manipulator
         self.n_joints = len(man.links)
         self.nv = 6 + self.n_joints
@@ -107,9 +110,10 @@ class UVMSModel:
         self.vehicle_I_rb = sp.rigid_inertia(
             NUMPY, veh.mass, veh.center_of_gravity,
             veh.inertia)
-        self.vehicle_I_a = veh.added_mass.copy() if wet else np.zeros((6, 6))
-        self.vehicle_D_lin = veh.linear_damping.copy() if wet else np.zeros((6, 6))
-        self.vehicle_D_quad = veh.quadratic_damping.copy() if wet else np.zeros(6)
+        ka, kd = self.added_mass_scale, self.damping_scale
+        self.vehicle_I_a = ka * veh.added_mass if wet else np.zeros((6, 6))
+        self.vehicle_D_lin = kd * veh.linear_damping if wet else np.zeros((6, 6))
+        self.vehicle_D_quad = kd * veh.quadratic_damping if wet else np.zeros(6)
         self.vehicle_mass = veh.mass
         self.vehicle_cog = np.asarray(veh.center_of_gravity, float)
         self.vehicle_cob = np.asarray(veh.center_of_buoyancy, float)
@@ -129,8 +133,9 @@ class UVMSModel:
             if wet:
                 cyl = lk.cylinder
                 Ic = hydro.cylinder_added_mass(lk.mass, rho, cyl.radius, cyl.length)
-                I_a = sp.transport_inertia(NUMPY, Ic, sp.rotation_from_axis(cyl.axis), cyl.center)
-                drag = tuple(hydro.drag_points(lk, rho, env.kinematic_viscosity, man.drag_model, man.strip_points))
+                I_a = ka * sp.transport_inertia(NUMPY, Ic, sp.rotation_from_axis(cyl.axis), cyl.center)
+                drag = tuple(hydro.drag_points(lk, rho, env.kinematic_viscosity, man.drag_model, man.strip_points,
+                                               scale=kd))
             else:
                 I_a, drag = np.zeros((6, 6)), ()
             links.append(_LinkConst(dh.alpha, dh.a, dh.d, dh.theta_offset, S, I_rb, 0.5 * (I_a + I_a.T),
@@ -141,6 +146,10 @@ class UVMSModel:
         self.task_rows = [("x", "y", "z", "wx", "wy", "wz").index(t) for t in man.task]
 
     # ------------------------------------------------------------------ variants
+    def perturbed(self, added_mass_scale: float, damping_scale: float) -> "UVMSModel":
+        """The same problem with scaled added mass and damping (see ``__init__``)."""
+        return UVMSModel(self.problem, added_mass_scale, damping_scale)
+
     def dry(self) -> "UVMSModel":
         """The same system with every water effect off (no added mass, damping, drag,
         buoyancy or current): the rigid multibody system Pinocchio computes."""
@@ -198,7 +207,12 @@ class UVMSModel:
         return B.asmat(self.vehicle_D_lin) + B.diag(B.asvec(self.vehicle_D_quad) * B.fabs(nu_r))
 
     # ------------------------------------------------------------------ recursive algorithms
-    def inverse_dynamics(self, q, eta, zeta, zeta_dot, current=None):
+    def _rotation(self, B, eta, rotation):
+        """Body-to-earth rotation: from eta's zyx Euler angles, or the one given (e.g. from a
+        unit quaternion, as the simulator integrates it)."""
+        return sp.rpy_matrix(B, eta[3], eta[4], eta[5]) if rotation is None else B.asmat(rotation)
+
+    def inverse_dynamics(self, q, eta, zeta, zeta_dot, current=None, rotation=None):
         """Generalized forces ``tau`` (nv) for the motion ``zeta_dot`` (recursive Newton-Euler).
 
         Eqs. (4)-(8) and (22)-(27) of the paper in spatial-vector form, with the vehicle
@@ -208,9 +222,10 @@ class UVMSModel:
         absolute motion, hydrodynamic terms the relative motion.
 
         Parameters: q (N,) rad; eta (6,) earth; zeta (nv,) [nu body; qdot]; zeta_dot (nv,)
-        body-frame derivatives; current (3,) NED m/s.  Returns tau (nv,).
+        body-frame derivatives; current (3,) NED m/s; rotation (3, 3) optional body-to-earth
+        rotation used instead of the one of eta's Euler angles.  Returns tau (nv,).
         """
-        tau, _ = self._rnea(q, eta, zeta, zeta_dot, current)
+        tau, _ = self._rnea(q, eta, zeta, zeta_dot, current, rotation)
         return tau
 
     def interaction_wrench(self, q, eta, zeta, zeta_dot, current=None):
@@ -218,13 +233,13 @@ class UVMSModel:
         Eqs. (11)-(13): the force and moment the vehicle transmits through the manipulator base
         to move and hold the arm (the arm acts on the vehicle with ``-sigma``), so that
         ``tau_r = (vehicle-alone terms) + sigma``."""
-        _, sigma = self._rnea(q, eta, zeta, zeta_dot, current)
+        _, sigma = self._rnea(q, eta, zeta, zeta_dot, current, None)
         return sigma
 
-    def _rnea(self, q, eta, zeta, zeta_dot, current):
+    def _rnea(self, q, eta, zeta, zeta_dot, current, rotation):
         B, (q, eta, zeta, zeta_dot, Vc) = self._inputs(q, eta, zeta, zeta_dot, self._current(current))
         n = self.n_joints
-        R = sp.rpy_matrix(B, eta[3], eta[4], eta[5])
+        R = self._rotation(B, eta, rotation)
         qd, qdd = zeta[6:], zeta_dot[6:]
         # vehicle
         uc = R.T @ Vc
@@ -267,7 +282,7 @@ class UVMSModel:
         tau_r = f0 + sigma
         return B.vcat([tau_r] + [B.vcat([t]) for t in taus]), sigma
 
-    def forward_dynamics(self, q, eta, zeta, tau, current=None):
+    def forward_dynamics(self, q, eta, zeta, tau, current=None, rotation=None):
         """Generalized accelerations ``zeta_dot`` (nv) under ``tau`` (articulated-body algorithm).
 
         Featherstone's floating-base ABA with each body's inertia ``I_RB + I_A`` and the
@@ -276,7 +291,7 @@ class UVMSModel:
         """
         B, (q, eta, zeta, tau, Vc) = self._inputs(q, eta, zeta, tau, self._current(current))
         n = self.n_joints
-        R = sp.rpy_matrix(B, eta[3], eta[4], eta[5])
+        R = self._rotation(B, eta, rotation)
         qd = zeta[6:]
         uc = R.T @ Vc
         v0 = zeta[0:6]
@@ -332,6 +347,32 @@ class UVMSModel:
             a = a + Ss[k] * qdd
             qdds.append(qdd)
         return B.vcat([a0] + [B.vcat([x]) for x in qdds])
+
+    def link_twists(self, q, eta, zeta, current=None, rotation=None):
+        """Per link k = 1..N: ``(v_r, R)``, its twist relative to the water (6, link frame k,
+        [m/s; rad/s]) and its rotation (link axes in NED)."""
+        B, (q, eta, zeta, Vc) = self._inputs(q, eta, zeta, self._current(current))
+        R = self._rotation(B, eta, rotation)
+        vr = zeta[0:6] - B.vcat([R.T @ Vc, B.zeros(3)])
+        out, Rk = [], R
+        for k, ((Rpc, ppc), lc) in enumerate(zip(self._link_transforms(B, q), self.links)):
+            vr = sp.motion_transform(B, Rpc, ppc) @ vr + B.asvec(lc.S) * zeta[6 + k]
+            Rk = Rk @ Rpc
+            out.append((vr, Rk))
+        return out
+
+    def generalized_force(self, q, wrenches):
+        """``sum_k J_k^T w_k`` (nv): the generalized force of external wrenches ``w_k`` (6 each,
+        [N; N m] about the origin of link frame k, link axes) acting on links 1..N."""
+        B, (q,) = self._inputs(q)
+        Xs = [sp.motion_transform(B, Rpc, ppc) for Rpc, ppc in self._link_transforms(B, q)]
+        taus = [None] * self.n_joints
+        f = B.zeros(6)
+        for k in range(self.n_joints - 1, -1, -1):
+            f = f + B.asvec(wrenches[k])
+            taus[k] = B.dot(B.asvec(self.links[k].S), f)
+            f = Xs[k].T @ f
+        return B.vcat([f] + [B.vcat([t]) for t in taus])
 
     # ------------------------------------------------------------------ closed form, Eq. (14)
     def _body_jacobians(self, B, q, qd=None):
@@ -439,11 +480,11 @@ class UVMSModel:
             return zeta
         return zeta - self.current_velocity(eta, current)
 
-    def bias_forces(self, q, eta, zeta, current=None):
+    def bias_forces(self, q, eta, zeta, current=None, rotation=None):
         """n(q, eta, zeta) (nv) with ``tau = M(q) zeta_dot + n``: everything but inertia
         (Coriolis, centripetal, Munk, damping, restoring and current terms).  Recursive."""
         B, (zeta,) = self._inputs(zeta)
-        return self.inverse_dynamics(q, eta, zeta, 0 * zeta, current)
+        return self.inverse_dynamics(q, eta, zeta, 0 * zeta, current, rotation)
 
     # ------------------------------------------------------------------ kinematics, Eqs. (15)-(18)
     def end_effector_pose(self, q, eta):

@@ -137,6 +137,7 @@ class Thruster:
     direction: np.ndarray  #: (3,) unit vector, body frame
     max_thrust: float  #: N
     min_thrust: float  #: N
+    failed: bool = False  #: out of service from the start of every run
 
 
 @dataclass(frozen=True)
@@ -151,6 +152,10 @@ class Problem:
     thrusters: tuple[Thruster, ...]
     path: str = ""
     text: str = field(default="", repr=False)
+    scenario: object = None  #: :class:`uvms_opt.scenario.Scenario`
+    controller: object = None  #: :class:`uvms_opt.scenario.ControllerSettings`
+    reference: object = None  #: :class:`uvms_opt.scenario.ReferenceLimits`
+    allocation: object = None  #: :class:`uvms_opt.scenario.AllocationSettings`
 
     @cached_property
     def model(self):
@@ -298,8 +303,13 @@ def _field_names() -> frozenset:
     import dataclasses
 
     names = {"version"}
-    for cls in (Environment, Vehicle, DH, Cylinder, Joint, Link, Frame, Manipulator, Thruster, Problem):
+    from . import scenario as sc
+
+    for cls in (Environment, Vehicle, DH, Cylinder, Joint, Link, Frame, Manipulator, Thruster, Problem,
+                sc.Scenario, sc.ControllerSettings, sc.PIDGains, sc.ReferenceLimits, sc.AllocationSettings,
+                sc.Waypoint, sc.ThrusterFailure):
         names.update(f.name for f in dataclasses.fields(cls))
+    names.update({"initial", "eta", "q"})
     return frozenset(names)
 
 
@@ -482,7 +492,7 @@ def _thruster(t: _Table, i: int) -> Thruster:
     if np.linalg.norm(d) < 1e-12:
         t.fail("direction", "must be a nonzero vector")
     th = Thruster(t.string("name", f"T{i + 1}"), t.array("position", (3,)), d / np.linalg.norm(d),
-                  t.number("max_thrust"), t.number("min_thrust"))
+                  t.number("max_thrust"), t.number("min_thrust"), t.boolean("failed", False))
     if not th.min_thrust < th.max_thrust:
         t.fail("min_thrust", f"min_thrust {th.min_thrust:g} must be below max_thrust {th.max_thrust:g}")
     t.finish()
@@ -557,5 +567,13 @@ def parse_problem(data: dict, *, file: str = "<dict>", text: str = "") -> Proble
     names = [t.name for t in ths]
     if len(set(names)) != len(names):
         top.fail("thrusters", f"thruster names must be unique, got {names}")
+    from . import scenario as sc
+
+    settings = dict(
+        scenario=sc.parse_scenario(top.table("scenario", {}), man.links, len(ths)),
+        controller=sc.parse_controller(top.table("controller", {}), len(man.links)),
+        reference=sc.parse_reference(top.table("reference", {}), man.links),
+        allocation=sc.parse_allocation(top.table("allocation", {}), len(ths)),
+    )
     top.finish()
-    return Problem(name, desc, env, veh, man, ths, path=file, text=text)
+    return Problem(name, desc, env, veh, man, ths, path=file, text=text, **settings)

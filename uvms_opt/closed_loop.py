@@ -1,0 +1,213 @@
+"""A closed-loop run: reference -> controller -> allocation -> plant, logged to MCAP.
+
+:func:`simulate` runs the scenario of a problem file (``[scenario]``) with the feedback
+linearisation controller (``[controller]``), the QP allocator (``[allocation]``) and the
+Ruckig reference (``[reference]``), and returns the summary.  Every control period:
+``reference.step()``, ``controller.step(t, state, reference)``, ``allocator.allocate(...)``,
+``simulator.step(applied)``; messages are logged at the scenario's ``log_rate``.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from .allocation import Allocator
+from .control import FeedbackLinearization
+from .log import RunLog, array_schema
+from .reference import WaypointReference
+from .simulator import DivergenceError, Simulator
+
+
+def current_function(scenario):
+    """t -> NED current (m/s): the base value plus a slow sinusoid along it (if set)."""
+    v0 = np.asarray(scenario.current, float)
+    amp, period = scenario.current_variation, scenario.current_period
+    speed = np.linalg.norm(v0)
+    direction = v0 / speed if speed > 0 else np.array([1.0, 0.0, 0.0])
+    if amp == 0.0:
+        return lambda t: v0
+    return lambda t: v0 + amp * math.sin(2 * math.pi * t / period) * direction
+
+
+class _Metrics:
+    """Running sums for the summary (no per-step arrays kept)."""
+
+    def __init__(self, n_thr):
+        self.n = 0
+        self.sq = {"pos": 0.0, "att": 0.0, "joint": 0.0}
+        self.ee_sq, self.ee_n, self.ee_max = 0.0, 0, 0.0
+        self.max_thrust, self.saturated, self.residual_max = 0.0, 0, 0.0
+        self.energy = 0.0
+        self.ctrl_us, self.alloc_us = [], []
+
+    def summary(self):
+        def rms(x, n):
+            return math.sqrt(x / n) if n else float("nan")
+        return {
+            "rms_position_error_m": rms(self.sq["pos"], self.n),
+            "rms_attitude_error_rad": rms(self.sq["att"], self.n),
+            "rms_joint_error_rad": rms(self.sq["joint"], self.n),
+            "rms_end_effector_error_m": rms(self.ee_sq, self.ee_n),
+            "max_end_effector_error_m": self.ee_max,
+            "max_thrust_N": self.max_thrust,
+            "thrust_saturation_fraction": self.saturated / self.n if self.n else 0.0,
+            "residual_wrench_max": self.residual_max,
+            "thruster_energy_J": self.energy,
+            "controller_step_us_median": float(np.median(self.ctrl_us)) if self.ctrl_us else float("nan"),
+            "allocation_step_us_median": float(np.median(self.alloc_us)) if self.alloc_us else float("nan"),
+        }
+
+
+def simulate(problem, controller: str | None = None, duration: float | None = None, out: str | Path | None = None,
+             progress=None, compile: bool = True) -> dict:
+    """Run the problem's scenario in closed loop and return the summary (JSON-ready dict).
+
+    Parameters
+    ----------
+    problem : Problem
+    controller : "fbl" or "fbl_task", optional (default: the problem's ``[controller] type``)
+    duration : float, optional (s; default: the scenario's)
+    out : path, optional
+        MCAP result file; written completely whatever ends the run.
+    progress : callable(fraction, text), optional
+
+    Raises
+    ------
+    DivergenceError
+        after the result file has been written, if the plant diverged.
+    """
+    sc = problem.scenario
+    settings = problem.controller if controller is None else replace(problem.controller, type=controller)
+    T = sc.duration if duration is None else float(duration)
+    dt = 1.0 / sc.control_rate
+    steps = int(round(T / dt))
+    nominal = problem.model
+    plant = nominal if (sc.added_mass_error == 0 and sc.damping_error == 0) else \
+        nominal.perturbed(1 + sc.added_mass_error, 1 + sc.damping_error)
+    cur = current_function(sc)
+    sim = Simulator(plant, dt, sc.substeps, current=cur, sigma_c=sc.sigma_c, vortex_shedding=sc.vortex_shedding,
+                    seed=sc.seed, compile=compile)
+    ctrl = FeedbackLinearization(nominal, settings, dt, current=sc.current, compile=compile)
+    failed0 = [i for i, th in enumerate(problem.thrusters) if th.failed]
+    alloc = Allocator(problem, solver=problem.allocation.solver, eps=problem.allocation.regularization,
+                      failed=failed0)
+    ref = WaypointReference(sc.initial_eta, sc.initial_q, sc.waypoints, problem.reference, dt)
+    ee = nominal.compiled().end_effector_pose if compile else None
+    state = sim.reset(sc.initial_eta, sc.initial_q)
+    n, n_thr = nominal.n_joints, len(problem.thrusters)
+    Bmat = alloc.B
+    pending_failures = sorted(sc.thruster_failures, key=lambda f: f.time)
+    metrics = _Metrics(n_thr)
+    log_every = max(1, int(round(sc.control_rate / sc.log_rate)))
+    summary = {"problem": problem.name, "controller": settings.type, "duration_s": T, "control_rate_hz": sc.control_rate,
+               "allocation_solver": problem.allocation.solver, "current_ned_m_s": [float(x) for x in sc.current]}
+    logctx = RunLog(out, problem_text=problem.text, kind="simulation") if out is not None else None
+    if logctx:
+        logctx.__enter__()
+    status = "finished"
+    wall0 = time.perf_counter()
+    try:
+        chans = _channels(logctx, n, n_thr) if logctx else None
+        for k in range(steps):
+            t = k * dt
+            while pending_failures and pending_failures[0].time <= t + 1e-12:
+                alloc.fail_thruster(pending_failures.pop(0).index)
+            r = ref.step()
+            cmd = ctrl.step(t, state, r)
+            t1 = time.perf_counter()
+            a = alloc.allocate(cmd.tau[:6], cmd.tau[6:])
+            metrics.alloc_us.append((time.perf_counter() - t1) * 1e6)
+            metrics.ctrl_us.append(cmd.compute_time_s * 1e6)
+            applied = np.concatenate([Bmat @ a.thrust, a.joint_torque])
+            e = cmd.error
+            metrics.n += 1
+            metrics.sq["pos"] += float(e[0:3] @ e[0:3])
+            metrics.sq["att"] += float(e[3:6] @ e[3:6])
+            if settings.type == "fbl":
+                metrics.sq["joint"] += float(e[6:] @ e[6:]) / n
+            else:
+                metrics.sq["joint"] += float((state.q - r.q) @ (state.q - r.q)) / n
+            mt = float(np.abs(a.thrust).max())
+            metrics.max_thrust = max(metrics.max_thrust, mt)
+            metrics.saturated += bool(a.saturated)
+            metrics.residual_max = max(metrics.residual_max, float(np.linalg.norm(a.residual)))
+            # mechanical power of thrusters (thrust x inflow speed along the axis) and joints
+            metrics.energy += dt * (float(np.abs(a.thrust) @ np.abs(Bmat.T @ state.nu))
+                                    + float(np.abs(a.joint_torque) @ np.abs(state.qdot)))
+            if k % log_every == 0:
+                ee_err = _ee_error(nominal, ee, state, r)
+                metrics.ee_sq += ee_err**2
+                metrics.ee_n += 1
+                metrics.ee_max = max(metrics.ee_max, ee_err)
+                if chans:
+                    _log_step(chans, t, state, r, cmd, a, ee_err, metrics)
+                if progress:
+                    progress(k / steps, t, time.perf_counter() - wall0)
+            state = sim.step(applied)
+    except DivergenceError as err:
+        status = f"diverged: {err}"
+        raise
+    except KeyboardInterrupt:
+        status = "interrupted"
+        raise
+    finally:
+        wall = time.perf_counter() - wall0
+        summary.update(metrics.summary())
+        summary["simulated_s"] = metrics.n * dt
+        summary["real_time_factor"] = metrics.n * dt / wall if wall > 0 else float("nan")
+        summary["status"] = status
+        summary["end_effector_error_sampled_hz"] = sc.log_rate
+        if logctx:
+            logctx.set_summary(summary)
+            logctx.__exit__(*sys.exc_info())
+    return summary
+
+
+def _ee_error(model, ee_fast, state, r) -> float:
+    if ee_fast is not None:
+        p, _ = ee_fast(state.q, state.eta)
+        pd, _ = ee_fast(r.q, r.eta)
+    else:
+        p, _ = model.end_effector_pose(state.q, state.eta)
+        pd, _ = model.end_effector_pose(r.q, r.eta)
+    return float(np.linalg.norm(p - pd))
+
+
+def _channels(log, n, n_thr):
+    s = {
+        "state": log.channel("/state", "uvms.State", array_schema(
+            {"eta": 6, "q": n, "nu": 6, "qdot": n}, "Plant state",
+            {"eta": "NED m, zyx Euler rad", "q": "rad", "nu": "body FRD m/s, rad/s", "qdot": "rad/s"})),
+        "reference": log.channel("/reference", "uvms.Reference", array_schema(
+            {"eta": 6, "eta_dot": 6, "q": n, "qdot": n}, "Smoothed reference (Ruckig)",
+            {"eta": "NED m, zyx Euler rad", "eta_dot": "m/s, rad/s", "q": "rad", "qdot": "rad/s"})),
+        "effort": log.channel("/effort", "uvms.Effort", array_schema(
+            {"tau_commanded": 6 + n, "thrust": n_thr, "joint_torque": n, "wrench_allocated": 6, "residual": 6,
+             "saturated": None},
+            "Commanded and allocated efforts",
+            {"tau_commanded": "body wrench at CO [N, N m] then joint torques N m", "thrust": "N per thruster",
+             "joint_torque": "N m", "wrench_allocated": "body [N, N m]", "residual": "body [N, N m]",
+             "saturated": "1 if any thruster or joint torque at its limit"})),
+        "error": log.channel("/error", "uvms.TrackingError", array_schema(
+            {"error": 6 + n, "error_rate": 6 + n, "end_effector_error": None}, "Tracking errors",
+            {"error": "eta error (m, rad) then joint or task errors", "error_rate": "per second",
+             "end_effector_error": "m, |p_e - p_e,ref|"})),
+        "timing": log.channel("/timing", "uvms.Timing", array_schema(
+            {"controller_us": None, "allocation_us": None}, "Solver timing", {"controller_us": "us",
+                                                                              "allocation_us": "us"})),
+    }
+    return s
+
+
+def _log_step(ch, t, state, r, cmd, a, ee_err, metrics):
+    ch["state"].write(t, {"eta": state.eta, "q": state.q, "nu": state.nu, "qdot": state.qdot})
+    ch["reference"].write(t, {"eta": r.eta, "eta_dot": r.eta_dot, "q": r.q, "qdot": r.qdot})
+    ch["effort"].write(t, {"tau_commanded": cmd.tau, "thrust": a.thrust, "joint_torque": a.joint_torque,
+                           "wrench_allocated": a.wrench, "residual": a.residual, "saturated": float(a.saturated)})
+    ch["error"].write(t, {"error": cmd.error, "error_rate": cmd.error_rate, "end_effector_error": ee_err})
+    ch["timing"].write(t, {"controller_us": metrics.ctrl_us[-1], "allocation_us": metrics.alloc_us[-1]})
