@@ -82,7 +82,7 @@ T4_POSITION = "position = [-0.156, -0.111, 0.085]"
 T4_DIRECTION = "direction = [-0.707, 0.707, 0.0]"
 T6_LIMITS = "position = [0.12, -0.218, 0.0]\ndirection = [0.0, 0.0, -1.0]\nmax_thrust = 51.5\nmin_thrust = -39.9"
 L1_JOINT = "cylinder holds 0.182 L\njoint = { lower = 0.0, upper = 3.49"
-TASK = 'task = ["x", "y", "z", "wz"]'
+TASK = 'task = ["x", "y", "z", "wx"]'
 DRAG = 'drag_model = "lumped"'
 EE_COMMENT = "# [manipulator.end_effector] omitted: tool frame = DH frame {4}."
 
