@@ -209,6 +209,13 @@ class Simulator:
         self._step = FastFunction(fn)
         self._x = self._step.inputs[0]
         self.t = 0.0
+        # per-state bounds for the divergence check (inf where no bound applies)
+        b = np.full(self._x.size, np.inf)
+        b[0:3] = MAX_DISTANCE
+        b[7 + n:10 + n] = MAX_SPEED
+        b[10 + n:13 + n] = MAX_RATE
+        b[13 + n:13 + 2 * n] = MAX_RATE
+        self._bounds = b
 
     def reset(self, eta, q, nu=None, qdot=None, t: float = 0.0) -> SimState:
         """Start from pose ``eta`` and joints ``q`` (at rest unless velocities are given)."""
@@ -246,6 +253,8 @@ class Simulator:
 
     def _check(self):
         x, n = self._x, self.n
+        if (np.abs(x) <= self._bounds).all():  # NaN compares False: caught here too
+            return
         if not np.all(np.isfinite(x)):
             bad = int(np.flatnonzero(~np.isfinite(x))[0])
             raise DivergenceError(self.t, _state_name(bad, n), float(x[bad]))
