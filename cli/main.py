@@ -12,6 +12,7 @@ import sys
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
+EXIT_RUN_FAILED = 3
 
 
 def _progress(enabled: bool):
@@ -59,6 +60,62 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _bar(enabled: bool, label: str):
+    """A progress bar on stderr when it is a terminal: callback(fraction, sim_t, wall_s)."""
+    if not (enabled and sys.stderr.isatty()):
+        return None
+    state = {"last": -1.0}
+
+    def cb(frac, t, wall):
+        if wall - state["last"] < 0.1 and frac < 1:
+            return
+        state["last"] = wall
+        n = int(30 * frac)
+        rtf = t / wall if wall > 0 else 0.0
+        sys.stderr.write(f"\r{label} [{'#' * n}{'.' * (30 - n)}] {100 * frac:3.0f}%  t = {t:6.2f} s  "
+                         f"real-time x{rtf:5.1f}")
+        sys.stderr.flush()
+    return cb
+
+
+def _end_bar(cb):
+    if cb is not None:
+        sys.stderr.write("\r\033[K")
+        sys.stderr.flush()
+
+
+SIMULATION_KEYS = ("rms_position_error_m", "rms_attitude_error_rad", "rms_joint_error_rad",
+                   "rms_end_effector_error_m", "max_end_effector_error_m", "max_thrust_N",
+                   "thrust_saturation_fraction", "residual_wrench_max", "thruster_energy_J", "real_time_factor",
+                   "controller_step_us_median", "allocation_step_us_median")
+
+
+def cmd_simulate(args) -> int:
+    from uvms_opt import load_problem
+    from uvms_opt.closed_loop import CONTROLLERS, simulate
+    from uvms_opt.errors import UVMSError
+
+    if args.controller is not None and args.controller not in CONTROLLERS:
+        raise UVMSError(f"--controller: unknown controller {args.controller!r} (choose {', '.join(CONTROLLERS)})")
+    if args.duration is not None and not args.duration > 0:
+        raise UVMSError(f"--duration: must be positive, got {args.duration:g}")
+    problem = load_problem(args.problem)
+    bar = _bar(not args.json, "simulate")
+    try:
+        s = simulate(problem, controller=args.controller, duration=args.duration, out=args.out, progress=bar)
+    finally:
+        _end_bar(bar)
+    if args.json:
+        _print_json(s)
+    else:
+        print(f"simulated {s['simulated_s']:.2f} s of {s['problem']} with {s['controller']} "
+              f"({s['allocation_solver']} allocation), current {s['current_ned_m_s']} m/s"
+              + (f" -> {args.out}" if args.out else ""))
+        for k in SIMULATION_KEYS:
+            print(f"  {k:<30} {s[k]:.4g}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uvms-opt", description="Underwater vehicle-manipulator systems: "
                                 "model, plan, control, simulate.")
@@ -74,16 +131,28 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     b.add_argument("--quick", action="store_true", help="short loops (a smoke run; rough figures)")
     b.set_defaults(func=cmd_bench)
+    m = sub.add_parser("simulate", help="closed-loop simulation of the problem's scenario, logged to MCAP")
+    m.add_argument("problem", nargs="?", default=None, help="problem (default: the shipped default)")
+    m.add_argument("--controller", default=None, help="fbl (default) or fbl_task")
+    m.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's)")
+    m.add_argument("--out", default="run.mcap", help="MCAP result file (default: run.mcap)")
+    m.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    m.set_defaults(func=cmd_simulate)
     return p
 
 
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from uvms_opt.errors import UVMSError
+    from uvms_opt.errors import RunFailed, UVMSError
 
     try:
         return args.func(args)
+    except RunFailed as e:
+        if args.debug:
+            raise
+        print(f"uvms-opt: error: {str(e).splitlines()[0]}", file=sys.stderr)
+        return EXIT_RUN_FAILED
     except (UVMSError, ValueError) as e:
         if args.debug:
             raise

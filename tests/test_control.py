@@ -37,8 +37,9 @@ def _linear_prediction(kp, kd, ki, e0, ed0, times):
 def _run(problem, kind, dt, T=3.0):
     m = problem.model
     n = m.n_joints
+    # the exact law (no damped least squares in the task-space inverse)
     settings = problem.controller.__class__(kind, problem.controller.vehicle, problem.controller.joints,
-                                            problem.controller.task)
+                                            problem.controller.task, task_damping=0.0)
     ctrl = FeedbackLinearization(m, settings, dt, current=VC)
     sim = Simulator(m, dt, 1, current=VC)
     eta0 = np.array([0.0, 0.0, 1.0, 0.05, -0.05, 0.2])

@@ -118,7 +118,7 @@ CASES = [
                  "did you mean 'center_of_gravity'?", id="misspelt-centre-of-gravity"),
     pytest.param(sub(("[environment]", "[enviroment]")), "enviroment", "did you mean 'environment'?",
                  id="misspelt-table-enviroment"),
-    pytest.param(sub(("current = [", "curent = [")), "environment.curent", "did you mean 'current'?",
+    pytest.param(sub(("current = [0.0, 0.0, 0.0]", "curent = [0.0, 0.0, 0.0]")), "environment.curent", "did you mean 'current'?",
                  id="misspelt-optional-current"),
     pytest.param(sub((EE_COMMENT, "[manipulator.end_efector]\nposition = [0.0, 0.0, 0.1]")),
                  "manipulator.end_efector", "did you mean 'end_effector'?", id="misspelt-table-end-efector"),

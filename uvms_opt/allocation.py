@@ -115,7 +115,7 @@ class QPSettings:
                 raise AllocationError(f"QPSettings.{name} must be a positive integer, got {v!r}")
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Allocation:
     """One allocation step.  Vectors are body frame FRD about CO where they are wrenches."""
 
@@ -579,10 +579,14 @@ class Allocator:
                           status=status, solver_status=solver_status, iterations=iters, solve_time_s=solve_time)
 
     def _inside(self, x) -> bool:
-        return bool((x > self._lb_sat).all() and (x < self._ub_sat).all())
+        return bool(((x > self._lb_sat) & (x < self._ub_sat)).all())
 
     @staticmethod
     def _vector(v, n: int, name: str) -> np.ndarray:
+        if type(v) is np.ndarray and v.shape == (n,) and v.dtype == np.float64:  # hot path
+            if np.isfinite(v).all():
+                return v
+            raise AllocationError(f"{name} must be finite (no nan or inf)")
         try:
             a = np.asarray(v, dtype=float)
         except (TypeError, ValueError):

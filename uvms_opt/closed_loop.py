@@ -20,7 +20,10 @@ from .allocation import Allocator
 from .control import FeedbackLinearization
 from .log import RunLog, array_schema
 from .reference import WaypointReference
+from .scenario import CONTROLLERS
 from .simulator import DivergenceError, Simulator
+
+__all__ = ["simulate", "CONTROLLERS", "current_function"]
 
 
 def current_function(scenario):
@@ -35,31 +38,82 @@ def current_function(scenario):
 
 
 class _Metrics:
-    """Running sums for the summary (no per-step arrays kept)."""
+    """Per-step records in fixed-size chunks, reduced to running sums when a chunk is full
+    (no per-step Python arithmetic in the loop, bounded memory for long runs)."""
 
-    def __init__(self, n_thr):
+    CHUNK = 2048
+
+    def __init__(self, n_err, n_thr, n_joints, dt, joint_rows):
+        self.dt, self.rows = dt, joint_rows
+        c = self.CHUNK
+        self.err = np.zeros((c, n_err))
+        self.thrust = np.zeros((c, n_thr))
+        self.torque = np.zeros((c, n_joints))
+        self.speed = np.zeros((c, n_thr))  # inflow speed of each thruster along its axis, m/s
+        self.qdot = np.zeros((c, n_joints))
+        self.resid = np.zeros((c, 6))
+        self.sat = np.zeros(c, dtype=bool)
+        self.ctrl_us, self.alloc_us = np.zeros(c), np.zeros(c)
+        self.i = 0
         self.n = 0
-        self.sq = {"pos": 0.0, "att": 0.0, "joint": 0.0}
+        self.sq = np.zeros(3)
+        self.max_thrust = self.residual_max = self.energy = 0.0
+        self.saturated = 0
         self.ee_sq, self.ee_n, self.ee_max = 0.0, 0, 0.0
-        self.max_thrust, self.saturated, self.residual_max = 0.0, 0, 0.0
-        self.energy = 0.0
-        self.ctrl_us, self.alloc_us = [], []
+        self.ctrl_all, self.alloc_all = [], []
+
+    def record(self, e, a, speed, qdot, ctrl_s, alloc_s):
+        i = self.i
+        self.err[i] = e
+        self.thrust[i] = a.thrust
+        self.torque[i] = a.joint_torque
+        self.speed[i] = speed
+        self.qdot[i] = qdot
+        self.resid[i] = a.residual
+        self.sat[i] = a.saturated
+        self.ctrl_us[i] = ctrl_s * 1e6
+        self.alloc_us[i] = alloc_s * 1e6
+        self.i += 1
+        if self.i == self.CHUNK:
+            self.flush()
+
+    def flush(self):
+        k = self.i
+        if k == 0:
+            return
+        e = self.err[:k]
+        self.sq += [np.sum(e[:, 0:3] ** 2), np.sum(e[:, 3:6] ** 2), np.sum(e[:, self.rows] ** 2) / len(self.rows)]
+        self.max_thrust = max(self.max_thrust, float(np.abs(self.thrust[:k]).max()))
+        self.residual_max = max(self.residual_max, float(np.linalg.norm(self.resid[:k], axis=1).max()))
+        # mechanical power of thrusters (thrust x inflow speed) and joints (torque x rate)
+        self.energy += self.dt * float(np.sum(np.abs(self.thrust[:k] * self.speed[:k]))
+                                       + np.sum(np.abs(self.torque[:k] * self.qdot[:k])))
+        self.saturated += int(self.sat[:k].sum())
+        self.ctrl_all.append(self.ctrl_us[:k].copy())
+        self.alloc_all.append(self.alloc_us[:k].copy())
+        self.n += k
+        self.i = 0
 
     def summary(self):
+        self.flush()
+
         def rms(x, n):
             return math.sqrt(x / n) if n else float("nan")
+        ctrl = np.concatenate(self.ctrl_all) if self.ctrl_all else np.array([np.nan])
+        alloc = np.concatenate(self.alloc_all) if self.alloc_all else np.array([np.nan])
         return {
-            "rms_position_error_m": rms(self.sq["pos"], self.n),
-            "rms_attitude_error_rad": rms(self.sq["att"], self.n),
-            "rms_joint_error_rad": rms(self.sq["joint"], self.n),
+            "rms_position_error_m": rms(self.sq[0], self.n),
+            "rms_attitude_error_rad": rms(self.sq[1], self.n),
+            "rms_joint_error_rad": rms(self.sq[2], self.n),
             "rms_end_effector_error_m": rms(self.ee_sq, self.ee_n),
             "max_end_effector_error_m": self.ee_max,
             "max_thrust_N": self.max_thrust,
             "thrust_saturation_fraction": self.saturated / self.n if self.n else 0.0,
             "residual_wrench_max": self.residual_max,
             "thruster_energy_J": self.energy,
-            "controller_step_us_median": float(np.median(self.ctrl_us)) if self.ctrl_us else float("nan"),
-            "allocation_step_us_median": float(np.median(self.alloc_us)) if self.alloc_us else float("nan"),
+            "controller_step_us_median": float(np.median(ctrl)),
+            "allocation_step_us_median": float(np.median(alloc)),
+            "allocation_step_us_p95": float(np.percentile(alloc, 95)),
         }
 
 
@@ -94,15 +148,15 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
                     seed=sc.seed, compile=compile)
     ctrl = FeedbackLinearization(nominal, settings, dt, current=sc.current, compile=compile)
     failed0 = [i for i, th in enumerate(problem.thrusters) if th.failed]
-    alloc = Allocator(problem, solver=problem.allocation.solver, eps=problem.allocation.regularization,
+    alloc = Allocator(problem, solver=problem.allocation.solver, regularization=problem.allocation.regularization,
                       failed=failed0)
     ref = WaypointReference(sc.initial_eta, sc.initial_q, sc.waypoints, problem.reference, dt)
     ee = nominal.compiled().end_effector_pose if compile else None
     state = sim.reset(sc.initial_eta, sc.initial_q)
     n, n_thr = nominal.n_joints, len(problem.thrusters)
-    Bmat = alloc.B
+    Bmat = alloc.configuration_matrix
     pending_failures = sorted(sc.thruster_failures, key=lambda f: f.time)
-    metrics = _Metrics(n_thr)
+    metrics = _Metrics(nominal.nv, n_thr, n, dt, list(range(6, 6 + n)))
     log_every = max(1, int(round(sc.control_rate / sc.log_rate)))
     summary = {"problem": problem.name, "controller": settings.type, "duration_s": T, "control_rate_hz": sc.control_rate,
                "allocation_solver": problem.allocation.solver, "current_ned_m_s": [float(x) for x in sc.current]}
@@ -121,31 +175,20 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
             cmd = ctrl.step(t, state, r)
             t1 = time.perf_counter()
             a = alloc.allocate(cmd.tau[:6], cmd.tau[6:])
-            metrics.alloc_us.append((time.perf_counter() - t1) * 1e6)
-            metrics.ctrl_us.append(cmd.compute_time_s * 1e6)
-            applied = np.concatenate([Bmat @ a.thrust, a.joint_torque])
-            e = cmd.error
-            metrics.n += 1
-            metrics.sq["pos"] += float(e[0:3] @ e[0:3])
-            metrics.sq["att"] += float(e[3:6] @ e[3:6])
+            t_alloc = time.perf_counter() - t1
+            applied = np.concatenate([a.wrench, a.joint_torque])
             if settings.type == "fbl":
-                metrics.sq["joint"] += float(e[6:] @ e[6:]) / n
-            else:
-                metrics.sq["joint"] += float((state.q - r.q) @ (state.q - r.q)) / n
-            mt = float(np.abs(a.thrust).max())
-            metrics.max_thrust = max(metrics.max_thrust, mt)
-            metrics.saturated += bool(a.saturated)
-            metrics.residual_max = max(metrics.residual_max, float(np.linalg.norm(a.residual)))
-            # mechanical power of thrusters (thrust x inflow speed along the axis) and joints
-            metrics.energy += dt * (float(np.abs(a.thrust) @ np.abs(Bmat.T @ state.nu))
-                                    + float(np.abs(a.joint_torque) @ np.abs(state.qdot)))
+                metrics.record(cmd.error, a, Bmat.T @ state.nu, state.qdot, cmd.compute_time_s, t_alloc)
+            else:  # task-space errors in the task rows: log the joint error for the summary
+                metrics.record(np.concatenate([cmd.error[:6], state.q - r.q]), a, Bmat.T @ state.nu, state.qdot,
+                               cmd.compute_time_s, t_alloc)
             if k % log_every == 0:
                 ee_err = _ee_error(nominal, ee, state, r)
                 metrics.ee_sq += ee_err**2
                 metrics.ee_n += 1
                 metrics.ee_max = max(metrics.ee_max, ee_err)
                 if chans:
-                    _log_step(chans, t, state, r, cmd, a, ee_err, metrics)
+                    _log_step(chans, t, state, r, cmd, a, ee_err, cmd.compute_time_s, t_alloc)
                 if progress:
                     progress(k / steps, t, time.perf_counter() - wall0)
             state = sim.step(applied)
@@ -160,6 +203,7 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
         summary.update(metrics.summary())
         summary["simulated_s"] = metrics.n * dt
         summary["real_time_factor"] = metrics.n * dt / wall if wall > 0 else float("nan")
+        summary["wall_time_s"] = wall
         summary["status"] = status
         summary["end_effector_error_sampled_hz"] = sc.log_rate
         if logctx:
@@ -204,10 +248,10 @@ def _channels(log, n, n_thr):
     return s
 
 
-def _log_step(ch, t, state, r, cmd, a, ee_err, metrics):
+def _log_step(ch, t, state, r, cmd, a, ee_err, ctrl_s, alloc_s):
     ch["state"].write(t, {"eta": state.eta, "q": state.q, "nu": state.nu, "qdot": state.qdot})
     ch["reference"].write(t, {"eta": r.eta, "eta_dot": r.eta_dot, "q": r.q, "qdot": r.qdot})
     ch["effort"].write(t, {"tau_commanded": cmd.tau, "thrust": a.thrust, "joint_torque": a.joint_torque,
                            "wrench_allocated": a.wrench, "residual": a.residual, "saturated": float(a.saturated)})
     ch["error"].write(t, {"error": cmd.error, "error_rate": cmd.error_rate, "end_effector_error": ee_err})
-    ch["timing"].write(t, {"controller_us": metrics.ctrl_us[-1], "allocation_us": metrics.alloc_us[-1]})
+    ch["timing"].write(t, {"controller_us": ctrl_s * 1e6, "allocation_us": alloc_s * 1e6})

@@ -7,10 +7,12 @@
 together (MODEL_NOTES): with the plant equal to the model and no saturation every DOF obeys
 ``e''' + K_d e'' + K_p e' + K_i e = 0``.
 
-``TaskSpaceFeedbackLinearization`` (type "fbl_task"): the same on ``xi = [eta; x_e]`` with the
-earth-fixed model of Eq. (19): ``zeta_dot_cmd = J^-1 (a_xi - Jdot zeta)``, ``tau = M zeta_dot_cmd + n``,
-where ``x_e`` are the task rows of the end-effector pose (position NED; orientation error as
-the rotation vector of ``R_e R_d^T``).
+Type "fbl_task": the same on ``xi = [eta; x_e]`` with the earth-fixed model of Eq. (19):
+``zeta_dot_cmd = J^-1 (a_xi - Jdot zeta)``, ``tau = M zeta_dot_cmd + n``, where ``x_e`` are the
+task rows of the end-effector pose (position NED; orientation error as the rotation vector of
+``R_e R_d^T``).  ``J^-1`` is the damped least-squares inverse ``(J^T J + lam^2 I)^-1 J^T``
+with ``lam = controller.task_damping`` (0 gives the exact law; a small value keeps joint
+rates bounded when model errors drift the arm towards a task singularity).
 
 The law is one compiled CasADi function per controller; the integrators are updated in numpy
 (rectangle rule at the control period).
@@ -99,6 +101,7 @@ def build_task_law(model) -> ca.Function:
     ed, edd, eddd = S("eta_d", 6), S("eta_dot_d", 6), S("eta_ddot_d", 6)
     qd_, qdd_, qddd_ = S("q_d", n), S("qdot_d", n), S("qddot_d", n)
     integ, kp, kd, ki, cur = S("integral", nv), S("kp", nv), S("kd", nv), S("ki", nv), S("current", 3)
+    lam = S("damping")
     Sel = B.asmat(model.task_selection())
     # desired generalized motion from the reference
     JRi_d, JRd_nu_d, _ = _jr_inv_and_bias(ed, ca.DM.zeros(6))
@@ -124,9 +127,10 @@ def build_task_law(model) -> ca.Function:
     xi_ddot_d = Jdes @ zetad_d + Jdes_d @ zeta_d
     edot = J @ zeta - xi_dot_d
     a = xi_ddot_d - kp * e - kd * edot - ki * integ
-    zdot_cmd = ca.solve(J, a - Jd @ zeta)
+    # damped least squares (J^T J + lam^2 I)^-1 J^T: the exact inverse for lam = 0
+    zdot_cmd = ca.solve(J.T @ J + lam**2 * ca.DM.eye(nv), J.T @ (a - Jd @ zeta))
     tau = model.mass_matrix(q) @ zdot_cmd + model.bias_forces(q, eta, zeta, cur)
-    return ca.Function("fbl_task_law", [q, eta, zeta, ed, edd, eddd, qd_, qdd_, qddd_, integ, kp, kd, ki, cur],
+    return ca.Function("fbl_task_law", [q, eta, zeta, ed, edd, eddd, qd_, qdd_, qddd_, integ, kp, kd, ki, cur, lam],
                        [tau, e, edot])
 
 
@@ -162,6 +166,8 @@ class FeedbackLinearization:
         self.integral = np.zeros(model.nv)
         ins = self._law.inputs
         ins[10][:], ins[11][:], ins[12][:], ins[13][:] = self.kp, self.kd, self.ki, self.current
+        if self.kind == "fbl_task":
+            ins[14][...] = settings.task_damping
 
     def reset(self):
         self.integral[:] = 0.0

@@ -28,3 +28,8 @@ class ProblemError(UVMSError, ValueError):
 def _one_line(s) -> str:
     """``s`` with control characters (newlines, ...) escaped, so that a message is one line."""
     return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(s))
+
+
+class RunFailed(UVMSError):
+    """A run (simulation, plan) started but could not finish as asked (divergence,
+    solver failure); its result file has been written.  The command line exits with 3."""

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import signal
 import struct
@@ -317,6 +318,21 @@ class Channel:
         return f"Channel({self.topic!r}, schema={self.schema_name!r}, count={self.count})"
 
 
+def _finite_or_null(obj):
+    """A JSON-ready copy with NaN and infinities as None (null), numpy scalars as floats."""
+    if isinstance(obj, Mapping):
+        return {str(k): _finite_or_null(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, np.ndarray)):
+        return [_finite_or_null(v) for v in obj]
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    return obj
+
+
 def _end_reason(exc: BaseException | None) -> str:
     if exc is None:
         return "finished"
@@ -462,7 +478,7 @@ class RunLog:
             summary = {**self._summary, "complete": "true" if reason == "finished" else "false",
                        "end_reason": reason}
             try:
-                self._writer.add_metadata("summary", {"json": json.dumps(summary, allow_nan=False)})
+                self._writer.add_metadata("summary", {"json": json.dumps(_finite_or_null(summary), allow_nan=False)})
                 self._writer.finish()
                 self._file.flush()
                 os.fsync(self._file.fileno())  # the data is on disk before the name is

@@ -54,8 +54,9 @@ class WaypointReference:
         self.inp.target_acceleration = [0.0] * self.n_dof
 
     def current(self) -> Reference:
-        p, v, a, n = self._pos, self._vel, self._acc, self.n
-        return Reference(p[:6].copy(), v[:6].copy(), a[:6].copy(), p[6:].copy(), v[6:].copy(), a[6:].copy())
+        """The reference now (views into the filter's buffers: valid until the next step)."""
+        p, v, a = self._pos, self._vel, self._acc
+        return Reference(p[:6], v[:6], a[:6], p[6:], v[6:], a[6:])
 
     def step(self) -> Reference:
         """Advance the reference by one period and return it."""

@@ -70,6 +70,7 @@ class ControllerSettings:
     vehicle: PIDGains | None = None
     joints: PIDGains | None = None
     task: PIDGains | None = None
+    task_damping: float = 0.01  #: damped least-squares lambda of the task-space law (0: exact J^-1)
 
 
 @dataclass(frozen=True)
@@ -121,7 +122,8 @@ def parse_controller(t, n: int) -> ControllerSettings:
     kind = t.string("type", "fbl", choices=CONTROLLERS)
     s = ControllerSettings(kind, _gains(t, "vehicle", 6, default_gains(6, 2.0)),
                            _gains(t, "joints", n, default_gains(n, 4.0)),
-                           _gains(t, "task", min(n, 6), default_gains(min(n, 6), 4.0)))
+                           _gains(t, "task", min(n, 6), default_gains(min(n, 6), 4.0)),
+                           t.number("task_damping", 0.01, nonneg=True))
     t.finish()
     return s
 

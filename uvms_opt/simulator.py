@@ -22,7 +22,7 @@ import numpy as np
 from . import spatial as sp
 from .backend import CASADI as B
 from .compiled import FastFunction, compile_functions
-from .errors import UVMSError
+from .errors import RunFailed
 from .hydro import RN_CRITICAL_HIGH, RN_CRITICAL_LOW
 
 STROUHAL_SUB, STROUHAL_TRANS = 0.2, 0.28  # Table 1
@@ -34,7 +34,7 @@ MAX_RATE = 50.0  # rad/s
 MAX_DISTANCE = 1.0e4  # m
 
 
-class DivergenceError(UVMSError):
+class DivergenceError(RunFailed):
     """The simulation left the sane range: ``t`` (s), ``state`` (name), ``value``."""
 
     def __init__(self, t: float, state: str, value: float):
@@ -152,7 +152,7 @@ def build_step_function(model, substeps: int, vortex: bool) -> ca.Function:
                        ["x_next"])
 
 
-@dataclass
+@dataclass(slots=True)
 class SimState:
     """Plant state at time ``t`` (s): eta (6, NED m / zyx rad), q (N rad), nu (6 body), qdot (N),
     quat (4, [w, x, y, z] body to NED)."""
