@@ -47,16 +47,20 @@ def cmd_check(args) -> int:
 
 def cmd_bench(args) -> int:
     from uvms_opt import load_problem
-    from uvms_opt.bench import format_model_benchmarks, model_benchmarks
+    from uvms_opt import bench
 
     problem = load_problem(args.problem)
     say = _progress(not args.json)
-    r = {"model": model_benchmarks(problem, progress=say, quick=args.quick)}
+    r = {"model": bench.model_benchmarks(problem, progress=say, quick=args.quick)}
+    r["closed_loop"] = bench.closed_loop_benchmarks(problem, duration=0.5 if args.quick else 5.0, progress=say)
+    say("allocation")
+    r["allocation"] = bench.allocation_benchmarks(problem, calls=200 if args.quick else 2000)
     say("done")
     if args.json:
         _print_json(r)
     else:
-        print(format_model_benchmarks(r["model"]))
+        print(bench.format_model_benchmarks(r["model"]))
+        print(bench.format_closed_loop(r["closed_loop"], r["allocation"]))
     return 0
 
 

@@ -82,3 +82,64 @@ def format_model_benchmarks(r: dict) -> str:
     w = max(len(a) for a, _ in rows)
     head = f"model: {r['problem']} ({r['degrees_of_freedom']} DOF), compiled={r['compiled']}, medians"
     return "\n".join([head] + [f"  {a:<{w}}  {b}" for a, b in rows])
+
+
+def closed_loop_benchmarks(problem, duration: float = 5.0, progress=None) -> dict:
+    """One control period at the scenario's rate (reference update, feedback linearisation,
+    allocation, RK4 plant step, bookkeeping; no result file) and the closed-loop real-time
+    factor, for the problem's allocation solver and for daqp; medians of 3 runs."""
+    from dataclasses import replace
+
+    from .closed_loop import simulate
+
+    say = progress or (lambda s: None)
+    out = {"duration_s": duration, "control_rate_hz": problem.scenario.control_rate}
+    for solver in dict.fromkeys([problem.allocation.solver, "daqp"]):
+        say(f"closed loop, {solver} allocation")
+        p = replace(problem, allocation=replace(problem.allocation, solver=solver))
+        simulate(p, duration=0.05)  # build and compile outside the timing
+        runs = [simulate(p, duration=duration) for _ in range(3)]
+        rtf = statistics.median(r["real_time_factor"] for r in runs)
+        out[solver] = {
+            "real_time_factor": rtf,
+            "control_period_us": 1e6 / (rtf * problem.scenario.control_rate),
+            "controller_step_us_median": statistics.median(r["controller_step_us_median"] for r in runs),
+            "allocation_step_us_median": statistics.median(r["allocation_step_us_median"] for r in runs),
+        }
+    return out
+
+
+def allocation_benchmarks(problem, calls: int = 2000) -> dict:
+    """Median us per ``allocate()`` for each QP path on slowly varying requests that saturate
+    some of the time, with the unconstrained shortcut off (every call solves the QP)."""
+    from .allocation import Allocator, QPSettings
+
+    rng = np.random.default_rng(3)
+    base = rng.normal(size=6) * np.array([60, 60, 60, 8, 8, 8])
+    reqs = [base * (0.6 + 0.6 * np.sin(0.01 * k)) + rng.normal(size=6) for k in range(calls)]
+    out = {}
+    for solver in ("proxsuite", "osqp", "daqp", "qpsolvers"):
+        a = Allocator(problem, solver, settings=QPSettings(unconstrained_shortcut=False))
+        ts, sat = [], 0
+        for tau in reqs:
+            t0 = time.perf_counter()
+            r = a.allocate(tau)
+            ts.append((time.perf_counter() - t0) * 1e6)
+            sat += r.saturated
+        out[solver] = {"us_median": statistics.median(ts), "us_p95": float(np.percentile(ts, 95)),
+                       "saturated_fraction": sat / calls}
+    return out
+
+
+def format_closed_loop(r: dict, alloc: dict) -> str:
+    lines = [f"closed loop: {r['control_rate_hz']:.0f} Hz control, {r['duration_s']:g} s runs, medians"]
+    for k, v in r.items():
+        if isinstance(v, dict):
+            lines.append(f"  {k:<10} allocation: {v['control_period_us']:6.1f} us per control period, "
+                         f"real-time factor {v['real_time_factor']:5.1f} (controller {v['controller_step_us_median']:.1f} us, "
+                         f"allocation {v['allocation_step_us_median']:.1f} us)")
+    lines.append("allocation QP alone (shortcut off, requests saturating part of the time):")
+    for k, v in alloc.items():
+        lines.append(f"  {k:<10} {v['us_median']:6.1f} us median, {v['us_p95']:6.1f} us p95 "
+                     f"({100 * v['saturated_fraction']:.0f} % saturated)")
+    return "\n".join(lines)

@@ -147,9 +147,13 @@ def build_step_function(model, substeps: int, vortex: bool) -> ca.Function:
         xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         qt = xk[3:7] / ca.norm_2(xk[3:7])
         xk = ca.vertcat(xk[0:3], qt, xk[7:])
+    qw, qx, qy, qz = xk[3], xk[4], xk[5], xk[6]
+    euler = ca.vertcat(ca.atan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy)),
+                       ca.asin(ca.fmin(ca.fmax(2 * (qw * qy - qz * qx), -1), 1)),
+                       ca.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz)))
     name = f"plant_rk4_s{substeps}{'_vortex' if vortex else ''}"
-    return ca.Function(name, [x, tau, cur, sig, lift, h], [xk], ["x", "tau", "current", "sigma_c", "lift", "h"],
-                       ["x_next"])
+    return ca.Function(name, [x, tau, cur, sig, lift, h], [xk, ca.vertcat(xk[0:3], euler)],
+                       ["x", "tau", "current", "sigma_c", "lift", "h"], ["x_next", "eta_next"])
 
 
 @dataclass(slots=True)
@@ -231,6 +235,7 @@ class Simulator:
         return self.state()
 
     def state(self) -> SimState:
+        """The current state (a new object with its own arrays)."""
         x, n = self._x, self.n
         qt = x[3:7].copy()
         eta = np.concatenate([x[0:3], quat_to_euler(qt)])
@@ -246,10 +251,13 @@ class Simulator:
         ins[4][:] = self.lift
         ins[5][...] = self.dt
         self._step.eval()
-        self._x[:] = self._step.outputs[0]
+        out = self._step.outputs
+        self._x[:] = out[0]
         self.t += self.dt
         self._check()
-        return self.state()
+        x, n = self._x, self.n
+        return SimState(self.t, out[1].copy(), x[7:7 + n].copy(), x[7 + n:13 + n].copy(),
+                        x[13 + n:13 + 2 * n].copy(), x[3:7].copy())
 
     def _check(self):
         x, n = self._x, self.n
