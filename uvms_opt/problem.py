@@ -156,6 +156,7 @@ class Problem:
     controller: object = None  #: :class:`uvms_opt.scenario.ControllerSettings`
     reference: object = None  #: :class:`uvms_opt.scenario.ReferenceLimits`
     allocation: object = None  #: :class:`uvms_opt.scenario.AllocationSettings`
+    plan: object = None  #: :class:`uvms_opt.plan_settings.PlanSettings`, or None without ``[plan]``
 
     @cached_property
     def model(self):
@@ -309,7 +310,13 @@ def _field_names() -> frozenset:
                 sc.Scenario, sc.ControllerSettings, sc.PIDGains, sc.ReferenceLimits, sc.AllocationSettings,
                 sc.Waypoint, sc.ThrusterFailure):
         names.update(f.name for f in dataclasses.fields(cls))
-    names.update({"initial", "eta", "q"})
+    from . import plan_settings as ps
+
+    for cls in (ps.PlanSettings, ps.KeepOut, ps.EEWaypoint):
+        names.update(f.name for f in dataclasses.fields(cls))
+    names.update({"initial", "eta", "q", "start", "goal", "bounds", "eta_tolerance", "end_effector",
+                  "end_effector_tolerance", "end_effector_rpy", "end_effector_rpy_tolerance", "rest",
+                  "roll_pitch", "manipulability", "t"})
     return frozenset(names)
 
 
@@ -575,5 +582,9 @@ def parse_problem(data: dict, *, file: str = "<dict>", text: str = "") -> Proble
         reference=sc.parse_reference(top.table("reference", {}), man.links),
         allocation=sc.parse_allocation(top.table("allocation", {}), len(ths)),
     )
+    if top.has("plan"):
+        from .plan_settings import parse_plan
+
+        settings["plan"] = parse_plan(top.table("plan"), man.links, settings["scenario"])
     top.finish()
     return Problem(name, desc, env, veh, man, ths, path=file, text=text, **settings)
