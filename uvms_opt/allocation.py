@@ -516,6 +516,8 @@ class Allocator:
                 backend = _Qpsolvers(H, lb, ub, s, self.qpsolvers_backend)
         self._failed, self._active, self._H, self._BtW = failed, active, H, Ba.T * w
         self._K = np.linalg.solve(H, Ba.T * w) if n else np.zeros((0, 6))
+        self._fast = self._build_fast(lb, ub) if (n == self.n_thrusters and n and self.settings.unconstrained_shortcut) \
+            else None
         self._lb, self._ub = lb, ub
         self._lb_sat, self._ub_sat = lb + SATURATION_TOLERANCE, ub - SATURATION_TOLERANCE
         self._backend, self._polisher = backend, polisher
@@ -542,6 +544,17 @@ class Allocator:
         mt = self.max_torque
         if tau_m is not None:
             tau_m = self._vector(tau_m, len(mt), "tau_m")
+        if self._fast is not None:
+            # hot path (compiled): the unconstrained optimum, used when it lies inside the bounds
+            t0 = time.perf_counter()
+            f = self._fast
+            f.inputs[0][:] = tau_r
+            f.inputs[1][:] = 0.0 if tau_m is None else tau_m
+            f.eval()
+            o = f.outputs
+            if o[4][0] > 0.5:
+                return Allocation(o[0].copy(), o[1].copy(), o[2].copy(), o[3].copy(), bool(o[5][0] > 0.5), "solved",
+                                  "unconstrained", 0, time.perf_counter() - t0)
         thrust = np.zeros(self.n_thrusters)
         t0 = time.perf_counter()
         if self._backend is None:
@@ -577,6 +590,26 @@ class Allocator:
         wrench = self.configuration_matrix @ thrust
         return Allocation(thrust=thrust, joint_torque=joint, wrench=wrench, residual=tau_r - wrench, saturated=sat,
                           status=status, solver_status=solver_status, iterations=iters, solve_time_s=solve_time)
+
+    def _build_fast(self, lb, ub):
+        """The unconstrained shortcut as one compiled function (see ``QPSettings``):
+        ``(tau_r, tau_m) -> (thrust, joint_torque, wrench, residual, inside, joint_clipped)``."""
+        import casadi as ca
+
+        from .compiled import FastFunction, compile_functions
+
+        tr, tm = ca.SX.sym("tau_r", 6), ca.SX.sym("tau_m", len(self.max_torque))
+        x = ca.DM(self._K) @ tr
+        inside = 1
+        for i in range(x.numel()):
+            inside = inside * (x[i] > lb[i] + SATURATION_TOLERANCE) * (x[i] < ub[i] - SATURATION_TOLERANCE)
+        mt = ca.DM(self.max_torque)
+        joint = ca.fmin(ca.fmax(tm, -mt), mt)
+        clipped = ca.mmax(ca.fabs(joint - tm)) > 0
+        wrench = ca.DM(self.configuration_matrix) @ x
+        fn = ca.Function("allocation_shortcut", [tr, tm], [x, joint, wrench, tr - wrench, inside, clipped])
+        fns, _, _ = compile_functions([fn], "allocation_shortcut")  # cached by a hash of the C code
+        return FastFunction(fns[fn.name()])
 
     def _inside(self, x) -> bool:
         return bool(((x > self._lb_sat) & (x < self._ub_sat)).all())

@@ -43,13 +43,13 @@ class _Metrics:
 
     CHUNK = 2048
 
-    def __init__(self, n_err, n_thr, n_joints, dt, joint_rows):
-        self.dt, self.rows = dt, joint_rows
+    def __init__(self, n_err, n_thr, n_joints, dt, joint_rows, B):
+        self.dt, self.rows, self.B = dt, joint_rows, B
         c = self.CHUNK
         self.err = np.zeros((c, n_err))
         self.thrust = np.zeros((c, n_thr))
         self.torque = np.zeros((c, n_joints))
-        self.speed = np.zeros((c, n_thr))  # inflow speed of each thruster along its axis, m/s
+        self.nu = np.zeros((c, 6))  # body velocity, for the thrusters' inflow speed B^T nu
         self.qdot = np.zeros((c, n_joints))
         self.resid = np.zeros((c, 6))
         self.sat = np.zeros(c, dtype=bool)
@@ -62,12 +62,12 @@ class _Metrics:
         self.ee_sq, self.ee_n, self.ee_max = 0.0, 0, 0.0
         self.ctrl_all, self.alloc_all = [], []
 
-    def record(self, e, a, speed, qdot, ctrl_s, alloc_s):
+    def record(self, e, a, nu, qdot, ctrl_s, alloc_s):
         i = self.i
         self.err[i] = e
         self.thrust[i] = a.thrust
         self.torque[i] = a.joint_torque
-        self.speed[i] = speed
+        self.nu[i] = nu
         self.qdot[i] = qdot
         self.resid[i] = a.residual
         self.sat[i] = a.saturated
@@ -86,7 +86,7 @@ class _Metrics:
         self.max_thrust = max(self.max_thrust, float(np.abs(self.thrust[:k]).max()))
         self.residual_max = max(self.residual_max, float(np.linalg.norm(self.resid[:k], axis=1).max()))
         # mechanical power of thrusters (thrust x inflow speed) and joints (torque x rate)
-        self.energy += self.dt * float(np.sum(np.abs(self.thrust[:k] * self.speed[:k]))
+        self.energy += self.dt * float(np.sum(np.abs(self.thrust[:k] * (self.nu[:k] @ self.B)))
                                        + np.sum(np.abs(self.torque[:k] * self.qdot[:k])))
         self.saturated += int(self.sat[:k].sum())
         self.ctrl_all.append(self.ctrl_us[:k].copy())
@@ -156,7 +156,7 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
     n, n_thr = nominal.n_joints, len(problem.thrusters)
     Bmat = alloc.configuration_matrix
     pending_failures = sorted(sc.thruster_failures, key=lambda f: f.time)
-    metrics = _Metrics(nominal.nv, n_thr, n, dt, list(range(6, 6 + n)))
+    metrics = _Metrics(nominal.nv, n_thr, n, dt, list(range(6, 6 + n)), Bmat)
     log_every = max(1, int(round(sc.control_rate / sc.log_rate)))
     summary = {"problem": problem.name, "controller": settings.type, "duration_s": T, "control_rate_hz": sc.control_rate,
                "allocation_solver": problem.allocation.solver, "current_ned_m_s": [float(x) for x in sc.current]}
@@ -178,9 +178,9 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
             t_alloc = time.perf_counter() - t1
             applied = np.concatenate([a.wrench, a.joint_torque])
             if settings.type == "fbl":
-                metrics.record(cmd.error, a, Bmat.T @ state.nu, state.qdot, cmd.compute_time_s, t_alloc)
+                metrics.record(cmd.error, a, state.nu, state.qdot, cmd.compute_time_s, t_alloc)
             else:  # task-space errors in the task rows: log the joint error for the summary
-                metrics.record(np.concatenate([cmd.error[:6], state.q - r.q]), a, Bmat.T @ state.nu, state.qdot,
+                metrics.record(np.concatenate([cmd.error[:6], state.q - r.q]), a, state.nu, state.qdot,
                                cmd.compute_time_s, t_alloc)
             if k % log_every == 0:
                 ee_err = _ee_error(nominal, ee, state, r)

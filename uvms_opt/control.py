@@ -152,6 +152,8 @@ class FeedbackLinearization:
     def __init__(self, model, settings, dt: float, current=None, compile: bool = True):
         self.model, self.dt = model, float(dt)
         self.kind = settings.type
+        if self.kind == "fbl_task" and model.n_joints > 6:
+            raise ValueError("controller.type: fbl_task needs at most 6 joints (no redundancy resolution yet)")
         second = settings.task if self.kind == "fbl_task" else settings.joints
         g1 = settings.vehicle
         self.kp = np.r_[g1.kp, second.kp]
@@ -163,8 +165,8 @@ class FeedbackLinearization:
             fns, _, _ = compile_functions([law], law.name())
             law = fns[law.name()]
         self._law = FastFunction(law)
-        self.integral = np.zeros(model.nv)
         ins = self._law.inputs
+        self.integral = ins[9]  # the integrator state lives in the law's input buffer
         ins[10][:], ins[11][:], ins[12][:], ins[13][:] = self.kp, self.kd, self.ki, self.current
         if self.kind == "fbl_task":
             ins[14][...] = settings.task_damping
@@ -176,11 +178,10 @@ class FeedbackLinearization:
         """The generalized force (nv) that makes the modelled plant follow ``reference``."""
         t0 = time.perf_counter()
         ins = self._law.inputs
-        ins[0][:], ins[1][:], ins[2][:3 + 3] = state.q, state.eta, state.nu
+        ins[0][:], ins[1][:], ins[2][:6] = state.q, state.eta, state.nu
         ins[2][6:] = state.qdot
         ins[3][:], ins[4][:], ins[5][:] = reference.eta, reference.eta_dot, reference.eta_ddot
         ins[6][:], ins[7][:], ins[8][:] = reference.q, reference.qdot, reference.qddot
-        ins[9][:] = self.integral
         self._law.eval()
         tau, e, ed = (o.copy() for o in self._law.outputs)
         self.integral += e * self.dt

@@ -37,7 +37,7 @@ class PlanSettings:
     """An optimal coordinated motion of vehicle and arm (see ``problems/README.md``)."""
 
     knots: int = 50  #: shooting intervals N
-    horizon: float = 10.0  #: s (fixed horizon, or the initial guess with free_time)
+    horizon: float = 10.0  #: s, the fixed horizon (with free_time the guess uses Ruckig's duration)
     free_time: bool = False
     min_horizon: float = 1.0  #: s, with free_time
     max_horizon: float = 60.0  #: s, with free_time
@@ -143,7 +143,7 @@ def parse_plan(t, links, scenario) -> PlanSettings:
     kw["depth"] = (float(depth[0]), float(depth[1]))
     kw["roll_pitch_limit"] = b.number("roll_pitch", 0.5, positive=True)
     if kw["roll_pitch_limit"] >= 1.5:
-        b.fail("roll_pitch", "must stay below pi/2 (Euler singularity)")
+        b.fail("roll_pitch", "must stay below 1.5 rad (the Euler singularity is at pi/2)")
     kw["manipulability_min"] = b.number("manipulability", 0.01, nonneg=True)
     b.finish()
     for name, val in (("start.eta", kw["start_eta"]), ("goal.eta", kw["goal_eta"])):

@@ -293,7 +293,13 @@ class Planner:
 
         T = X[0][-1] if s.free_time else s.horizon
         times = [k * s.horizon / N for k in range(N + 1)]
-        wp_knots = {int(round(w.t / s.horizon * N)): w for w in s.waypoints}
+        wp_knots = {}
+        for w in s.waypoints:
+            k = int(round(w.t / s.horizon * N))
+            if k in wp_knots:
+                raise ValueError(f"plan.waypoints: waypoints at {wp_knots[k].t:g} s and {w.t:g} s fall on the same "
+                                 f"knot ({N} knots over {s.horizon:g} s)")
+            wp_knots[k] = w
         J = 0
         for k in range(N):
             h = (X[k][-1] if s.free_time else s.horizon) / N
@@ -320,6 +326,10 @@ class Planner:
             J = J + self.L(X[k][:self.nphys], uk, h)
         xN = X[N][:self.nphys]
         path(N, X[N])
+        if N in wp_knots:
+            w = wp_knots[N]
+            pe, _ = self.ee(xN)
+            con(f"end-effector waypoint at {w.t:g} s", ca.sumsqr(pe - ca.DM(w.position)), 0.0, w.tolerance**2)
         if s.goal_eta is not None:
             con("goal vehicle pose", xN[0:6] - ca.DM(s.goal_eta), -s.goal_eta_tolerance, s.goal_eta_tolerance)
         pe, Re = self.ee(xN)

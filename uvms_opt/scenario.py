@@ -43,7 +43,7 @@ class Scenario:
     current_period: float = 60.0  #: s, period of that variation
     sigma_c: np.ndarray = field(default_factory=lambda: np.zeros(6))  #: constant body-frame disturbance (N, N m)
     vortex_shedding: bool = False  #: oscillating lift on the links (Table 1), plant only
-    added_mass_error: float = 0.0  #: plant added mass = (1 + e) x nominal, e in [-1, 1)
+    added_mass_error: float = 0.0  #: plant added mass = (1 + e) x nominal, e in (-1, 1)
     damping_error: float = 0.0  #: plant damping = (1 + e) x nominal
     seed: int = 0
     initial_eta: np.ndarray | None = None  #: default: zeros

@@ -232,6 +232,10 @@ class Simulator:
         self._x[13 + n:13 + 2 * n] = 0.0 if qdot is None else qdot
         self._x[13 + 2 * n:] = self._phase0
         self.t = t
+        ins = self._step.inputs  # inputs constant over a run
+        ins[3][:] = self.sigma_c
+        ins[4][:] = self.lift
+        ins[5][...] = self.dt
         return self.state()
 
     def state(self) -> SimState:
@@ -247,9 +251,6 @@ class Simulator:
         ins = self._step.inputs
         ins[1][:] = command
         ins[2][:] = self.current(self.t)
-        ins[3][:] = self.sigma_c
-        ins[4][:] = self.lift
-        ins[5][...] = self.dt
         self._step.eval()
         out = self._step.outputs
         self._x[:] = out[0]
