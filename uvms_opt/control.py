@@ -33,7 +33,8 @@ from .compiled import FastFunction, compile_functions
 @dataclass
 class Reference:
     """Desired motion: eta (6, NED m / zyx rad) with its first and second time derivatives,
-    and q (N, rad) with its derivatives."""
+    and q (N, rad) with its derivatives.  ``packed`` optionally holds the same as three
+    (6 + N,) arrays [eta; q], [eta_dot; qdot], [eta_ddot; qddot]."""
 
     eta: np.ndarray
     eta_dot: np.ndarray
@@ -41,6 +42,14 @@ class Reference:
     q: np.ndarray
     qdot: np.ndarray
     qddot: np.ndarray
+    packed: tuple | None = None
+
+    def stacked(self):
+        """([eta; q], [eta_dot; qdot], [eta_ddot; qddot])."""
+        if self.packed is not None:
+            return self.packed
+        return (np.concatenate([self.eta, self.q]), np.concatenate([self.eta_dot, self.qdot]),
+                np.concatenate([self.eta_ddot, self.qddot]))
 
 
 @dataclass
@@ -75,8 +84,9 @@ def build_joint_law(model) -> ca.Function:
     n, nv = model.n_joints, model.nv
     S = ca.SX.sym
     q, eta, zeta = S("q", n), S("eta", 6), S("zeta", nv)
-    ed, edd, eddd = S("eta_d", 6), S("eta_dot_d", 6), S("eta_ddot_d", 6)
-    qd_, qdd_, qddd_ = S("q_d", n), S("qdot_d", n), S("qddot_d", n)
+    pd, vd, ad = S("p_d", 6 + n), S("v_d", 6 + n), S("a_d", 6 + n)  # [eta; q] desired and derivatives
+    ed, edd, eddd = pd[0:6], vd[0:6], ad[0:6]
+    qd_, qdd_, qddd_ = pd[6:], vd[6:], ad[6:]
     integ, kp, kd, ki, cur = S("integral", nv), S("kp", nv), S("kd", nv), S("ki", nv), S("current", 3)
     JRi, JRd_nu, eta_dot = _jr_inv_and_bias(eta, zeta[0:6])
     e = ca.vertcat(eta[0:3] - ed[0:3], _wrap(eta[3:6] - ed[3:6]), q - qd_)
@@ -84,7 +94,7 @@ def build_joint_law(model) -> ca.Function:
     a = ca.vertcat(eddd, qddd_) - kp * e - kd * edot - ki * integ
     a_nu = JRi @ (a[0:6] - JRd_nu)
     tau = model.mass_matrix(q) @ ca.vertcat(a_nu, a[6:]) + model.bias_forces(q, eta, zeta, cur)
-    return ca.Function("fbl_joint_law", [q, eta, zeta, ed, edd, eddd, qd_, qdd_, qddd_, integ, kp, kd, ki, cur],
+    return ca.Function("fbl_joint_law", [q, eta, zeta, pd, vd, ad, integ, kp, kd, ki, cur],
                        [tau, e, edot])
 
 
@@ -98,8 +108,9 @@ def build_task_law(model) -> ca.Function:
     n, nv = model.n_joints, model.nv
     S = ca.SX.sym
     q, eta, zeta = S("q", n), S("eta", 6), S("zeta", nv)
-    ed, edd, eddd = S("eta_d", 6), S("eta_dot_d", 6), S("eta_ddot_d", 6)
-    qd_, qdd_, qddd_ = S("q_d", n), S("qdot_d", n), S("qddot_d", n)
+    pd, vd, ad = S("p_d", 6 + n), S("v_d", 6 + n), S("a_d", 6 + n)  # [eta; q] desired and derivatives
+    ed, edd, eddd = pd[0:6], vd[0:6], ad[0:6]
+    qd_, qdd_, qddd_ = pd[6:], vd[6:], ad[6:]
     integ, kp, kd, ki, cur = S("integral", nv), S("kp", nv), S("kd", nv), S("ki", nv), S("current", 3)
     lam = S("damping")
     Sel = B.asmat(model.task_selection())
@@ -120,8 +131,8 @@ def build_task_law(model) -> ca.Function:
     J, Jd = full_j(q, eta, zeta)
     Jdes, Jdes_d = full_j(qd_, ed, zeta_d)
     pe, Re = model.end_effector_pose(q, eta)
-    pd, Rd = model.end_effector_pose(qd_, ed)
-    e_task = Sel @ ca.vertcat(pe - pd, _rotvec_error(Re, Rd))
+    pe_d, Rd = model.end_effector_pose(qd_, ed)
+    e_task = Sel @ ca.vertcat(pe - pe_d, _rotvec_error(Re, Rd))
     e = ca.vertcat(eta[0:3] - ed[0:3], _wrap(eta[3:6] - ed[3:6]), e_task)
     xi_dot_d = Jdes @ zeta_d
     xi_ddot_d = Jdes @ zetad_d + Jdes_d @ zeta_d
@@ -130,7 +141,7 @@ def build_task_law(model) -> ca.Function:
     # damped least squares (J^T J + lam^2 I)^-1 J^T: the exact inverse for lam = 0
     zdot_cmd = ca.solve(J.T @ J + lam**2 * ca.DM.eye(nv), J.T @ (a - Jd @ zeta))
     tau = model.mass_matrix(q) @ zdot_cmd + model.bias_forces(q, eta, zeta, cur)
-    return ca.Function("fbl_task_law", [q, eta, zeta, ed, edd, eddd, qd_, qdd_, qddd_, integ, kp, kd, ki, cur, lam],
+    return ca.Function("fbl_task_law", [q, eta, zeta, pd, vd, ad, integ, kp, kd, ki, cur, lam],
                        [tau, e, edot])
 
 
@@ -166,10 +177,10 @@ class FeedbackLinearization:
             law = fns[law.name()]
         self._law = FastFunction(law)
         ins = self._law.inputs
-        self.integral = ins[9]  # the integrator state lives in the law's input buffer
-        ins[10][:], ins[11][:], ins[12][:], ins[13][:] = self.kp, self.kd, self.ki, self.current
+        self.integral = ins[6]  # the integrator state lives in the law's input buffer
+        ins[7][:], ins[8][:], ins[9][:], ins[10][:] = self.kp, self.kd, self.ki, self.current
         if self.kind == "fbl_task":
-            ins[14][...] = settings.task_damping
+            ins[11][...] = settings.task_damping
 
     def reset(self):
         self.integral[:] = 0.0
@@ -180,8 +191,7 @@ class FeedbackLinearization:
         ins = self._law.inputs
         ins[0][:], ins[1][:], ins[2][:6] = state.q, state.eta, state.nu
         ins[2][6:] = state.qdot
-        ins[3][:], ins[4][:], ins[5][:] = reference.eta, reference.eta_dot, reference.eta_ddot
-        ins[6][:], ins[7][:], ins[8][:] = reference.q, reference.qdot, reference.qddot
+        ins[3][:], ins[4][:], ins[5][:] = reference.stacked()
         self._law.eval()
         tau, e, ed = (o.copy() for o in self._law.outputs)
         self.integral += e * self.dt

@@ -56,7 +56,7 @@ class WaypointReference:
     def current(self) -> Reference:
         """The reference now (views into the filter's buffers: valid until the next step)."""
         p, v, a = self._pos, self._vel, self._acc
-        return Reference(p[:6], v[:6], a[:6], p[6:], v[6:], a[6:])
+        return Reference(p[:6], v[:6], a[:6], p[6:], v[6:], a[6:], (p, v, a))
 
     def step(self) -> Reference:
         """Advance the reference by one period and return it."""

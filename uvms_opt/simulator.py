@@ -256,9 +256,8 @@ class Simulator:
         self._x[:] = out[0]
         self.t += self.dt
         self._check()
-        x, n = self._x, self.n
-        return SimState(self.t, out[1].copy(), x[7:7 + n].copy(), x[7 + n:13 + n].copy(),
-                        x[13 + n:13 + 2 * n].copy(), x[3:7].copy())
+        x, n = self._x.copy(), self.n  # one copy; the state's arrays are views into it
+        return SimState(self.t, out[1].copy(), x[7:7 + n], x[7 + n:13 + n], x[13 + n:13 + 2 * n], x[3:7])
 
     def _check(self):
         x, n = self._x, self.n
