@@ -167,17 +167,21 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
     wall0 = time.perf_counter()
     try:
         chans = _channels(logctx, n, n_thr) if logctx else None
+        joint_mode = settings.type == "fbl"
+        next_failure = pending_failures[0].time if pending_failures else math.inf
         for k in range(steps):
             t = k * dt
-            while pending_failures and pending_failures[0].time <= t + 1e-12:
-                alloc.fail_thruster(pending_failures.pop(0).index)
+            if t + 1e-12 >= next_failure:
+                while pending_failures and pending_failures[0].time <= t + 1e-12:
+                    alloc.fail_thruster(pending_failures.pop(0).index)
+                next_failure = pending_failures[0].time if pending_failures else math.inf
             r = ref.step()
             cmd = ctrl.step(t, state, r)
             t1 = time.perf_counter()
             a = alloc.allocate(cmd.tau[:6], cmd.tau[6:])
             t_alloc = time.perf_counter() - t1
-            applied = np.concatenate([a.wrench, a.joint_torque])
-            if settings.type == "fbl":
+            applied = np.concatenate((a.wrench, a.joint_torque))
+            if joint_mode:
                 metrics.record(cmd.error, a, state.nu, state.qdot, cmd.compute_time_s, t_alloc)
             else:  # task-space errors in the task rows: log the joint error for the summary
                 metrics.record(np.concatenate([cmd.error[:6], state.q - r.q]), a, state.nu, state.qdot,

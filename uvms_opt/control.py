@@ -193,6 +193,7 @@ class FeedbackLinearization:
         ins[2][6:] = state.qdot
         ins[3][:], ins[4][:], ins[5][:] = reference.stacked()
         self._law.eval()
-        tau, e, ed = (o.copy() for o in self._law.outputs)
-        self.integral += e * self.dt
+        o = self._law.outputs
+        tau, e, ed = o[0].copy(), o[1].copy(), o[2].copy()
+        self.integral += self.dt * e
         return Command(tau, e, ed, time.perf_counter() - t0)
