@@ -14,7 +14,6 @@ VC = np.array([0.25, -0.1, 0.05])
 
 def _public_calls(m, q, eta, zeta, zeta_dot, tau):
     """(name, callable(q, eta, zeta, zeta_dot, tau) -> list of outputs) for every public method."""
-    x = lambda q, eta, zeta: (eta, q, zeta)  # noqa: E731
     return {
         "mass_matrix": lambda q, e, z, zd, t: [m.mass_matrix(q)],
         "coriolis_matrix": lambda q, e, z, zd, t: [m.coriolis_matrix(q, z), m.coriolis_matrix(q, z, eta=e, current=VC)],

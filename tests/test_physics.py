@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from conftest import SHIPPED, assert_close, variant
-import uvms_opt
 from uvms_opt import hydro
 from uvms_opt.backend import NUMPY
 

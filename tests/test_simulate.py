@@ -3,7 +3,6 @@ divergence and thruster failure, through the library and the real command line."
 from __future__ import annotations
 
 import json
-import os
 import re
 import signal
 import subprocess

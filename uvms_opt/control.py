@@ -80,21 +80,38 @@ def _jr_inv_and_bias(eta, nu):
     return JRi, JRd_nu, B.vcat([R @ nu[0:3], ed])
 
 
+class _LawSymbols:
+    """The symbolic inputs shared by the control laws."""
+
+    def __init__(self, model):
+        n, nv = model.n_joints, model.nv
+        S = ca.SX.sym
+        self.q, self.eta, self.zeta = S("q", n), S("eta", 6), S("zeta", nv)
+        # desired [eta; q] and its first and second derivatives
+        self.pd, self.vd, self.ad = S("p_d", 6 + n), S("v_d", 6 + n), S("a_d", 6 + n)
+        self.integ, self.kp, self.kd, self.ki = S("integral", nv), S("kp", nv), S("kd", nv), S("ki", nv)
+        self.cur = S("current", 3)
+
+    def inputs(self):
+        return [self.q, self.eta, self.zeta, self.pd, self.vd, self.ad, self.integ, self.kp, self.kd, self.ki,
+                self.cur]
+
+    def unpack(self):
+        pd, vd, ad = self.pd, self.vd, self.ad
+        return (self.q, self.eta, self.zeta, pd[0:6], vd[0:6], ad[0:6], pd[6:], vd[6:], ad[6:], self.integ, self.kp,
+                self.kd, self.ki, self.cur)
+
+
 def build_joint_law(model) -> ca.Function:
-    n, nv = model.n_joints, model.nv
-    S = ca.SX.sym
-    q, eta, zeta = S("q", n), S("eta", 6), S("zeta", nv)
-    pd, vd, ad = S("p_d", 6 + n), S("v_d", 6 + n), S("a_d", 6 + n)  # [eta; q] desired and derivatives
-    ed, edd, eddd = pd[0:6], vd[0:6], ad[0:6]
-    qd_, qdd_, qddd_ = pd[6:], vd[6:], ad[6:]
-    integ, kp, kd, ki, cur = S("integral", nv), S("kp", nv), S("kd", nv), S("ki", nv), S("current", 3)
+    sym = _LawSymbols(model)
+    q, eta, zeta, ed, edd, eddd, qd_, qdd_, qddd_, integ, kp, kd, ki, cur = sym.unpack()
     JRi, JRd_nu, eta_dot = _jr_inv_and_bias(eta, zeta[0:6])
     e = ca.vertcat(eta[0:3] - ed[0:3], _wrap(eta[3:6] - ed[3:6]), q - qd_)
     edot = ca.vertcat(eta_dot - edd, zeta[6:] - qdd_)
     a = ca.vertcat(eddd, qddd_) - kp * e - kd * edot - ki * integ
     a_nu = JRi @ (a[0:6] - JRd_nu)
     tau = model.mass_matrix(q) @ ca.vertcat(a_nu, a[6:]) + model.bias_forces(q, eta, zeta, cur)
-    return ca.Function("fbl_joint_law", [q, eta, zeta, pd, vd, ad, integ, kp, kd, ki, cur],
+    return ca.Function("fbl_joint_law", sym.inputs(),
                        [tau, e, edot])
 
 
@@ -107,11 +124,8 @@ def _rotvec_error(Re, Rd):
 def build_task_law(model) -> ca.Function:
     n, nv = model.n_joints, model.nv
     S = ca.SX.sym
-    q, eta, zeta = S("q", n), S("eta", 6), S("zeta", nv)
-    pd, vd, ad = S("p_d", 6 + n), S("v_d", 6 + n), S("a_d", 6 + n)  # [eta; q] desired and derivatives
-    ed, edd, eddd = pd[0:6], vd[0:6], ad[0:6]
-    qd_, qdd_, qddd_ = pd[6:], vd[6:], ad[6:]
-    integ, kp, kd, ki, cur = S("integral", nv), S("kp", nv), S("kd", nv), S("ki", nv), S("current", 3)
+    sym = _LawSymbols(model)
+    q, eta, zeta, ed, edd, eddd, qd_, qdd_, qddd_, integ, kp, kd, ki, cur = sym.unpack()
     lam = S("damping")
     Sel = B.asmat(model.task_selection())
     # desired generalized motion from the reference
@@ -141,7 +155,7 @@ def build_task_law(model) -> ca.Function:
     # damped least squares (J^T J + lam^2 I)^-1 J^T: the exact inverse for lam = 0
     zdot_cmd = ca.solve(J.T @ J + lam**2 * ca.DM.eye(nv), J.T @ (a - Jd @ zeta))
     tau = model.mass_matrix(q) @ zdot_cmd + model.bias_forces(q, eta, zeta, cur)
-    return ca.Function("fbl_task_law", [q, eta, zeta, pd, vd, ad, integ, kp, kd, ki, cur, lam],
+    return ca.Function("fbl_task_law", sym.inputs() + [lam],
                        [tau, e, edot])
 
 

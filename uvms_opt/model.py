@@ -510,7 +510,7 @@ class UVMSModel:
             return pe, Jg, None, None
         pe_dot = Jg[0:3, :] @ qd
         dcols = []
-        w_rel, od = B.zeros(3), []
+        w_rel = B.zeros(3)
         for j in range(self.n_joints):
             # frame {j} (holding joint j+1's axis) moves with joints 1..j
             zd = B.cross(w_rel, z[j])

@@ -164,7 +164,7 @@ class Planner:
 
     # ------------------------------------------------------------------ stage functions
     def _build_functions(self):
-        m, s, n, nv = self.model, self.s, self.n, self.nv
+        m, s, n = self.model, self.s, self.n
         x = ca.SX.sym("x", self.nphys)
         u = ca.SX.sym("u", self.nu)
         h = ca.SX.sym("h")
@@ -254,7 +254,7 @@ class Planner:
 
     # ------------------------------------------------------------------ NLP
     def _build_nlp(self):
-        s, n, nv, N = self.s, self.n, self.nv, self.s.knots
+        s, n, N = self.s, self.n, self.s.knots
         opti = ca.Opti()
         self.opti = opti
         nw = self.d * self.nphys if self.collocation else 0
@@ -291,7 +291,6 @@ class Planner:
                 dist2 = ca.sum1(d * d).T
                 con(f"keep-out {j} (knot {k})", dist2, (ko.radius + self.point_radii) ** 2, np.inf)
 
-        T = X[0][-1] if s.free_time else s.horizon
         times = [k * s.horizon / N for k in range(N + 1)]
         wp_knots = {}
         for w in s.waypoints:
