@@ -71,6 +71,11 @@ def summary(problem) -> dict:
         "net_weight_in_water_N": (wv + wa) - (bv + ba),
         "max_thrust_N": [t.max_thrust for t in th], "min_thrust_N": [t.min_thrust for t in th],
         "task": list(problem.manipulator.task),
+        "scenario": {"duration_s": problem.scenario.duration, "current_ned_m_s": [float(x) for x in problem.scenario.current],
+                     "waypoints": len(problem.scenario.waypoints), "controller": problem.controller.type,
+                     "allocation_solver": problem.allocation.solver},
+        "plan": None if problem.plan is None else {"knots": problem.plan.knots, "horizon_s": problem.plan.horizon,
+                                                  "objective": problem.plan.objective, "solver": problem.plan.solver},
         "residuals": property_residuals(m),
     }
 
@@ -82,11 +87,14 @@ def format_summary(s: dict) -> str:
         f"dof          {s['degrees_of_freedom']} (6 vehicle + {s['joints']} joints: {', '.join(s['links'])}), "
         f"{s['thrusters']} thrusters, task {s['task']}",
         f"water        hydrodynamics {'on' if s['hydrodynamics'] else 'off'}, drag {s['drag_model']}, "
-        f"current {s['current_ned_m_s']} m/s NED",
+        f"model current {s['current_ned_m_s']} m/s NED",
         f"mass         vehicle {s['vehicle_mass_kg']:.3f} kg, arm {s['arm_mass_kg']:.3f} kg",
         f"weight/buoy  vehicle {s['vehicle_weight_N']:.2f} / {s['vehicle_buoyancy_N']:.2f} N, "
         f"arm {s['arm_weight_N']:.2f} / {s['arm_buoyancy_N']:.2f} N, "
         f"net {s['net_weight_in_water_N']:+.2f} N ({'heavy' if s['net_weight_in_water_N'] > 0 else 'buoyant'})",
+        f"scenario     {s['scenario']['duration_s']:g} s, {s['scenario']['waypoints']} waypoints, current "
+        f"{s['scenario']['current_ned_m_s']} m/s NED, controller {s['scenario']['controller']}, "
+        f"{s['scenario']['allocation_solver']} allocation",
         "properties   (worst over random states, relative unless noted)",
         f"  Newton-Euler vs closed form      {r['newton_euler_vs_closed_form']:.1e}",
         f"  ABA o RNEA vs identity           {r['aba_vs_rnea']:.1e}",
