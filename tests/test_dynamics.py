@@ -134,3 +134,22 @@ def test_interaction_wrench_closes_vehicle_equation(name):
     s0 = m.interaction_wrench(q, eta, zero, zero, current=np.zeros(3))
     wa, ba = m.weight_and_buoyancy()["arm"]
     assert_close(s0[:3], -(wa - ba) * (R.T @ np.array([0.0, 0.0, 1.0])), 1e-10, "static load")
+
+
+def test_smoothed_model_keeps_the_structure_and_tends_to_the_exact_one():
+    """The optimizer's model (|v| -> sqrt(v^2 + eps^2) - eps): Newton-Euler still equals the
+    closed form, D stays PSD, and the forces converge to the exact model as eps -> 0."""
+    m = PROBLEMS["bluerov2_heavy_alpha5"].model
+    rng = np.random.default_rng(19)
+    q, eta, zeta, zeta_dot = random_state(rng, m.n_joints)
+    exact = m.inverse_dynamics(q, eta, zeta, zeta_dot)
+    diffs = []
+    for eps in (1e-2, 1e-3, 1e-4):
+        s = m.smoothed(eps)
+        tau = s.inverse_dynamics(q, eta, zeta, zeta_dot)
+        closed = (s.mass_matrix(q) @ zeta_dot + s.coriolis_matrix(q, zeta) @ zeta
+                  + s.damping_matrix(q, zeta) @ zeta + s.restoring_forces(q, eta))
+        assert_close(tau, closed, 1e-9, f"smoothed eps={eps}")
+        assert np.linalg.eigvalsh(s.damping_matrix(q, zeta)).min() >= -1e-10
+        diffs.append(np.abs(tau - exact).max())
+    assert diffs[0] > diffs[1] > diffs[2] and diffs[2] < 1e-2 * diffs[0] * 1.01

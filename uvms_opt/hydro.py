@@ -89,7 +89,13 @@ def drag_points(link, rho: float, viscosity: float, model: str, n_points: int,
     return out
 
 
-def point_damping(B, dp: DragPoint, v_rel):
+def smooth_abs(B, x, eps: float):
+    """|x|, or sqrt(x^2 + eps^2) - eps when ``eps > 0`` (twice differentiable, for optimizers;
+    it differs from |x| by at most ``eps``)."""
+    return B.fabs(x) if eps == 0.0 else B.sqrt(x * x + eps * eps) - eps
+
+
+def point_damping(B, dp: DragPoint, v_rel, abs_eps: float = 0.0):
     """Diagonal damping gains (3,) in cylinder axes at one drag point, for link twist ``v_rel``
     ``[v; w]`` (link frame, relative to the water).  Returns ``(d, P)`` with the 3x6 map
     ``P`` from twist to point velocity in cylinder axes, so the link-frame wrench is
@@ -103,9 +109,9 @@ def point_damping(B, dp: DragPoint, v_rel):
     else:
         cd = dp.cd
     qn = dp.quad_area * cd
-    d = B.vcat([dp.quad_axial * B.fabs(u[0]) + dp.lin[0],
-                qn * B.fabs(u[1]) + dp.lin[1],
-                qn * B.fabs(u[2]) + dp.lin[2]])
+    d = B.vcat([dp.quad_axial * smooth_abs(B, u[0], abs_eps) + dp.lin[0],
+                qn * smooth_abs(B, u[1], abs_eps) + dp.lin[1],
+                qn * smooth_abs(B, u[2], abs_eps) + dp.lin[2]])
     return d, P
 
 
@@ -118,23 +124,23 @@ def _spin_matrix(dp: DragPoint) -> np.ndarray:
     return K
 
 
-def link_damping_matrix(B, points, v_rel):
+def link_damping_matrix(B, points, v_rel, abs_eps: float = 0.0):
     """6x6 symmetric PSD damping matrix of one link about its frame origin (link axes), so that
     the drag + skin-friction wrench needed to move the link is ``D_k(v_rel) v_rel``."""
     D = B.zeros(6, 6)
     for dp in points:
-        d, P = point_damping(B, dp, v_rel)
+        d, P = point_damping(B, dp, v_rel, abs_eps)
         D = D + P.T @ (B.diag(d) @ P)
         if dp.spin:
             D = D + B.asmat(_spin_matrix(dp))
     return D
 
 
-def link_damping_wrench(B, points, v_rel):
+def link_damping_wrench(B, points, v_rel, abs_eps: float = 0.0):
     """``D_k(v_rel) v_rel`` without forming the matrix (link frame, [force; moment])."""
     w = B.zeros(6)
     for dp in points:
-        d, P = point_damping(B, dp, v_rel)
+        d, P = point_damping(B, dp, v_rel, abs_eps)
         w = w + P.T @ (d * (P @ v_rel))
         if dp.spin:
             w = w + B.asmat(_spin_matrix(dp)) @ v_rel

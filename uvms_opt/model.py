@@ -94,10 +94,14 @@ class UVMSModel:
         The validated problem; the model is immutable and depends on nothing else.
     """
 
-    def __init__(self, problem, added_mass_scale: float = 1.0, damping_scale: float = 1.0):
+    def __init__(self, problem, added_mass_scale: float = 1.0, damping_scale: float = 1.0,
+                 abs_eps: float = 0.0):
         """``added_mass_scale`` and ``damping_scale`` multiply every added-mass and every
-        damping/drag coefficient (vehicle and links): a perturbed plant for mismatch studies."""
+        damping/drag coefficient (vehicle and links): a perturbed plant for mismatch studies.
+        ``abs_eps`` > 0 replaces ``|v|`` in the quadratic damping and drag by
+        ``sqrt(v^2 + eps^2) - eps`` (m/s, rad/s): a twice-differentiable model for optimizers."""
         self.problem = problem
+        self.abs_eps = float(abs_eps)
         self.added_mass_scale, self.damping_scale = float(added_mass_scale), float(damping_scale)
         env, veh, man = problem.environment, problem.vehicle, problem.manipulator
         self.n_joints = len(man.links)
@@ -148,7 +152,11 @@ class UVMSModel:
     # ------------------------------------------------------------------ variants
     def perturbed(self, added_mass_scale: float, damping_scale: float) -> "UVMSModel":
         """The same problem with scaled added mass and damping (see ``__init__``)."""
-        return UVMSModel(self.problem, added_mass_scale, damping_scale)
+        return UVMSModel(self.problem, added_mass_scale, damping_scale, self.abs_eps)
+
+    def smoothed(self, abs_eps: float) -> "UVMSModel":
+        """The same model with ``|v|`` smoothed (see ``__init__``), for optimizers."""
+        return UVMSModel(self.problem, self.added_mass_scale, self.damping_scale, abs_eps)
 
     def dry(self) -> "UVMSModel":
         """The same system with every water effect off (no added mass, damping, drag,
@@ -201,10 +209,10 @@ class UVMSModel:
         return B.vcat([fw + fb, B.cross(com, fw) + B.cross(cob, fb)])
 
     def _vehicle_damping_wrench(self, B, nu_r):
-        return B.asmat(self.vehicle_D_lin) @ nu_r + B.asvec(self.vehicle_D_quad) * B.fabs(nu_r) * nu_r
+        return B.asmat(self.vehicle_D_lin) @ nu_r + B.asvec(self.vehicle_D_quad) * hydro.smooth_abs(B, nu_r, self.abs_eps) * nu_r
 
     def _vehicle_damping_matrix(self, B, nu_r):
-        return B.asmat(self.vehicle_D_lin) + B.diag(B.asvec(self.vehicle_D_quad) * B.fabs(nu_r))
+        return B.asmat(self.vehicle_D_lin) + B.diag(B.asvec(self.vehicle_D_quad) * hydro.smooth_abs(B, nu_r, self.abs_eps))
 
     # ------------------------------------------------------------------ recursive algorithms
     def _rotation(self, B, eta, rotation):
@@ -267,7 +275,7 @@ class UVMSModel:
             f = (I_rb @ a + sp.cross_force(B, v, I_rb @ v) + I_a @ ar + sp.cross_force(B, vr, I_a @ vr)
                  - self._external_wrench(B, Rk, lc.mass, lc.com, lc.buoyancy_mass, lc.cob))
             if lc.drag:
-                f = f + hydro.link_damping_wrench(B, lc.drag, vr)
+                f = f + hydro.link_damping_wrench(B, lc.drag, vr, self.abs_eps)
             Xs.append(X)
             fs.append(f)
         # inward: force passed from link k to its parent, joint torques (Eq. 8)
@@ -318,7 +326,7 @@ class UVMSModel:
             p = (sp.cross_force(B, v, I_rb @ v) + I_a @ delta + sp.cross_force(B, vr, I_a @ vr)
                  - self._external_wrench(B, Rk, lc.mass, lc.com, lc.buoyancy_mass, lc.cob))
             if lc.drag:
-                p = p + hydro.link_damping_wrench(B, lc.drag, vr)
+                p = p + hydro.link_damping_wrench(B, lc.drag, vr, self.abs_eps)
             Xs.append(X)
             Ss.append(S)
             cs.append(c)
@@ -441,7 +449,7 @@ class UVMSModel:
         D = B.block([[Dm, B.zeros(6, self.n_joints)], [B.zeros(self.n_joints, 6), B.zeros(self.n_joints, self.n_joints)]])
         for J, lc in zip(Js[1:], self.links):
             if lc.drag:
-                D = D + J.T @ hydro.link_damping_matrix(B, lc.drag, J @ zeta) @ J
+                D = D + J.T @ hydro.link_damping_matrix(B, lc.drag, J @ zeta, self.abs_eps) @ J
         return D
 
     def restoring_forces(self, q, eta):

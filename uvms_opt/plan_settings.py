@@ -65,6 +65,7 @@ class PlanSettings:
     keep_out: tuple[KeepOut, ...] = ()
     vehicle_radius: float = 0.35  #: m, the vehicle as a sphere for keep-out zones
     tolerance: float = 1e-8  #: solver tolerance
+    abs_eps: float = 1e-3  #: m/s, smoothing of |v| in the planning model's damping (see UVMSModel)
     max_iterations: int = 500
 
 
@@ -161,6 +162,7 @@ def parse_plan(t, links, scenario) -> PlanSettings:
     kw["keep_out"] = tuple(kos)
     kw["vehicle_radius"] = t.number("vehicle_radius", 0.35, positive=True)
     kw["tolerance"] = t.number("tolerance", 1e-8, positive=True)
+    kw["abs_eps"] = t.number("abs_eps", 1e-3, nonneg=True)
     kw["max_iterations"] = t.integer("max_iterations", 500, lo=1, hi=100000)
     t.finish()
     return PlanSettings(**kw)

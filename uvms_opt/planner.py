@@ -147,7 +147,9 @@ class Planner:
         if solver is not None:
             s = replace(s, solver=solver)
         self.problem, self.s = problem, s
-        self.model = m = problem.model
+        # |v| in the damping smoothed (1e-3 m/s): with the exact |v| v (C1 only) the
+        # interior-point iterations stall near the optimum and fatrop and ipopt end apart
+        self.model = m = problem.model.smoothed(s.abs_eps)
         self.n, self.nv = m.n_joints, m.nv
         self.B = configuration_matrix(problem.thrusters)
         self.n_thr = self.B.shape[1]
@@ -430,10 +432,12 @@ class Planner:
         else:
             opti.callback()
         t0 = time.perf_counter()
-        sol = opti.solve_limited()
+        try:
+            val = opti.solve_limited().value
+        except RuntimeError:  # the solver gave up: report its best iterate
+            val = opti.debug.value
         wall = time.perf_counter() - t0
         st = opti.stats()
-        val = sol.value
         plan = self._extract(val, st, wall, s.solver)
         if not plan.converged:
             worst = ", ".join(f"{name} ({v:.2g})" for name, v in plan.stats["most_violated"][:3]) or "none"
