@@ -56,7 +56,7 @@ def test_collocation_step_converges_to_the_true_solution(planner):
         errs.append(np.abs(end - xs[-1]).max())
         assert np.abs(np.array(planner.Col(x0, wsol, u, h))).max() < 1e-9
     assert errs[1] < 2e-5, errs
-    assert errs[0] / errs[1] > 16, errs  # at least 4th order (Gauss-Legendre d = 3 is 6th)
+    assert errs[0] / errs[1] > 16, errs  # at least 4th order (Radau d = 3 is 5th, Legendre 6th)
 
 
 def test_rk4_step_matches_fine_integration(planner):

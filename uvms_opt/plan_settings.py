@@ -45,7 +45,8 @@ class PlanSettings:
     weights: dict | None = None  #: {"effort": w, "energy": w, "time": w}
     solver: str = "fatrop"
     transcription: str = "collocation"  #: or "multiple_shooting" (RK4 through forward dynamics)
-    collocation_degree: int = 3  #: Gauss-Legendre points per interval (order 2d)
+    collocation_degree: int = 3  #: collocation points per interval
+    collocation_scheme: str = "radau"  #: "radau" (L-stable, order 2d-1) or "legendre" (order 2d)
     integrator_steps: int = 2  #: RK4 steps per interval (multiple shooting)
     current: np.ndarray | None = None  #: NED m/s; default: the scenario's
     start_eta: np.ndarray | None = None  #: default: the scenario's initial state
@@ -105,6 +106,7 @@ def parse_plan(t, links, scenario) -> PlanSettings:
     kw["solver"] = t.string("solver", "fatrop", choices=PLAN_SOLVERS)
     kw["transcription"] = t.string("transcription", "collocation", choices=TRANSCRIPTIONS)
     kw["collocation_degree"] = t.integer("collocation_degree", 3, lo=1, hi=9)
+    kw["collocation_scheme"] = t.string("collocation_scheme", "radau", choices=("radau", "legendre"))
     kw["integrator_steps"] = t.integer("integrator_steps", 2, lo=1, hi=20)
     kw["current"] = t.array("current", (3,), list(scenario.current))
     st = t.table("start", {})

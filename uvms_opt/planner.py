@@ -9,8 +9,8 @@ earth-fixed coordinates of Eq. (19) they read ``M_e xi_ddot + C_e xi_dot + D_e x
 J^-T tau``, the same equations multiplied by ``J^-T``; the NLP integrates them in the
 coordinates ``(eta, q, zeta)``, where they are free of the task singularities of ``J^-1``,
 and expresses the end-effector goal, waypoints and manipulability in the earth frame.
-Multiple shooting with ``integrator_steps`` RK4 steps per interval, or direct collocation
-(Legendre, degree 3); variables declared stage by stage (x0, u0, x1, u1, ..., xN) and every
+Direct collocation (default: Radau IIA, or Gauss-Legendre, degree 3) on the implicit
+inverse-dynamics form, or multiple shooting with ``integrator_steps`` RK4 steps per interval; variables declared stage by stage (x0, u0, x1, u1, ..., xN) and every
 constraint placed in its own stage, so that fatrop's structure detection applies.
 
 Solvers: ``fatrop`` (default) and ``ipopt``, built once per :class:`Planner` and reused for
@@ -216,14 +216,15 @@ class Planner:
         self.point_radii = np.array(radii)
 
     def _build_collocation(self, x, u, h, Vc, Bm):
-        """Gauss-Legendre collocation of degree d on each interval with the dynamics in
+        """Collocation (Radau IIA or Gauss-Legendre) of degree d on each interval with the dynamics in
         implicit form: kinematics ``eta_dot = J_R nu``, ``q_dot = qdot`` and the recursive
         inverse dynamics ``RNEA(q, eta, zeta, zeta_dot) = [B f; tau_m]`` at each collocation
         point (the exact Hessian of the RNEA residual is about 100 times smaller than that of an
-        RK4 step through forward dynamics).  Order 2d; the control is held over the interval."""
+        RK4 step through forward dynamics).  Order 2d - 1 (Radau) or 2d (Legendre); the control
+        is held over the interval."""
         m, n, d = self.model, self.n, self.s.collocation_degree
         nphys = self.nphys
-        tau_root = np.r_[0.0, ca.collocation_points(d, "legendre")]
+        tau_root = np.r_[0.0, ca.collocation_points(d, self.s.collocation_scheme)]
         C = np.zeros((d + 1, d + 1))
         D = np.zeros(d + 1)
         for j in range(d + 1):
