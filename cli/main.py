@@ -104,9 +104,17 @@ def cmd_simulate(args) -> int:
     if args.duration is not None and not args.duration > 0:
         raise UVMSError(f"--duration: must be positive, got {args.duration:g}")
     problem = load_problem(args.problem)
+    plan = None
+    if args.plan is not None:
+        from uvms_opt.plan_io import load_plan
+
+        plan = load_plan(args.plan)
+        if plan.q.shape[1] != problem.n_joints:
+            raise UVMSError(f"--plan: {args.plan} has {plan.q.shape[1]} joints, the problem {problem.n_joints}")
     bar = _bar(not args.json, "simulate")
     try:
-        s = simulate(problem, controller=args.controller, duration=args.duration, out=args.out, progress=bar)
+        s = simulate(problem, controller=args.controller, duration=args.duration, out=args.out, progress=bar,
+                     plan=plan)
     finally:
         _end_bar(bar)
     if args.json:
@@ -117,6 +125,57 @@ def cmd_simulate(args) -> int:
               + (f" -> {args.out}" if args.out else ""))
         for k in SIMULATION_KEYS:
             print(f"  {k:<30} {s[k]:.4g}")
+    return 0
+
+
+PLAN_KEYS = ("status", "converged", "solver", "iterations", "solve_time_s", "objective", "horizon_s",
+             "max_constraint_violation", "final_end_effector_error_m")
+
+
+def cmd_plan(args) -> int:
+    from uvms_opt import load_problem
+    from uvms_opt.errors import UVMSError
+    from uvms_opt.plan_io import write_plan
+    from uvms_opt.planner import PlanFailed, Planner
+
+    problem = load_problem(args.problem)
+    if problem.plan is None:
+        raise UVMSError(f"{problem.path}: plan: the problem has no [plan] table")
+    if args.knots is not None and args.knots < 2:
+        raise UVMSError(f"--knots: need at least 2, got {args.knots}")
+    tty = not args.json and sys.stderr.isatty()
+    if tty:
+        sys.stderr.write("plan: building the NLP...")
+        sys.stderr.flush()
+    planner = Planner(problem, solver=args.solver, knots=args.knots)
+
+    def progress(i):
+        if tty:
+            sys.stderr.write(f"\r\033[Kplan: {planner.s.solver} iteration {i}")
+            sys.stderr.flush()
+    failed = None
+    try:
+        plan = planner.solve(progress=progress)
+    except PlanFailed as e:
+        failed, plan = e, e.plan
+    finally:
+        if tty:
+            sys.stderr.write("\r\033[K")
+    write_plan(plan, args.out, problem.text)
+    stats = {k: plan.stats[k] for k in PLAN_KEYS}
+    stats["most_violated"] = plan.stats["most_violated"]
+    stats["out"] = args.out
+    if args.json:
+        _print_json(stats)
+    else:
+        print(f"plan of {problem.name}: {stats['status']} ({stats['solver']}, {stats['iterations']} iterations, "
+              f"{stats['solve_time_s']:.2f} s) -> {args.out}")
+        for k in PLAN_KEYS[5:]:
+            print(f"  {k:<30} {stats[k]:.4g}")
+    if failed is not None:
+        from uvms_opt.errors import RunFailed
+
+        raise RunFailed(str(failed))
     return 0
 
 
@@ -141,7 +200,15 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's)")
     m.add_argument("--out", default="run.mcap", help="MCAP result file (default: run.mcap)")
     m.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    m.add_argument("--plan", default=None, help="track a plan file written by 'uvms-opt plan'")
     m.set_defaults(func=cmd_simulate)
+    pl = sub.add_parser("plan", help="optimal coordinated trajectory of the problem's [plan] (experimental)")
+    pl.add_argument("problem", nargs="?", default=None, help="problem (default: the shipped default)")
+    pl.add_argument("--solver", choices=("fatrop", "ipopt"), default=None, help="default: the problem's")
+    pl.add_argument("--knots", type=int, default=None, help="shooting intervals (default: the problem's)")
+    pl.add_argument("--out", default="plan.mcap", help="MCAP plan file (default: plan.mcap)")
+    pl.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
+    pl.set_defaults(func=cmd_plan)
     return p
 
 

@@ -118,7 +118,7 @@ class _Metrics:
 
 
 def simulate(problem, controller: str | None = None, duration: float | None = None, out: str | Path | None = None,
-             progress=None, compile: bool = True) -> dict:
+             progress=None, compile: bool = True, plan=None) -> dict:
     """Run the problem's scenario in closed loop and return the summary (JSON-ready dict).
 
     Parameters
@@ -129,6 +129,9 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
     out : path, optional
         MCAP result file; written completely whatever ends the run.
     progress : callable(fraction, text), optional
+    plan : Plan, optional
+        Track this plan (cubic Hermite through its knots) instead of the scenario's waypoints,
+        from its start state; the default duration is the plan's horizon plus 2 s.
 
     Raises
     ------
@@ -137,7 +140,9 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
     """
     sc = problem.scenario
     settings = problem.controller if controller is None else replace(problem.controller, type=controller)
-    T = sc.duration if duration is None else float(duration)
+    if plan is not None:
+        sc = replace(sc, initial_eta=plan.eta[0].copy(), initial_q=plan.q[0].copy())
+    T = (sc.duration if plan is None else plan.horizon + 2.0) if duration is None else float(duration)
     dt = 1.0 / sc.control_rate
     steps = int(round(T / dt))
     nominal = problem.model
@@ -150,7 +155,10 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
     failed0 = [i for i, th in enumerate(problem.thrusters) if th.failed]
     alloc = Allocator(problem, solver=problem.allocation.solver, regularization=problem.allocation.regularization,
                       failed=failed0)
-    ref = WaypointReference(sc.initial_eta, sc.initial_q, sc.waypoints, problem.reference, dt)
+    if plan is None:
+        ref = WaypointReference(sc.initial_eta, sc.initial_q, sc.waypoints, problem.reference, dt)
+    else:
+        ref = _PlanReference(plan, dt)
     ee = nominal.compiled().end_effector_pose if compile else None
     state = sim.reset(sc.initial_eta, sc.initial_q)
     n, n_thr = nominal.n_joints, len(problem.thrusters)
@@ -159,6 +167,7 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
     metrics = _Metrics(nominal.nv, n_thr, n, dt, list(range(6, 6 + n)), Bmat)
     log_every = max(1, int(round(sc.control_rate / sc.log_rate)))
     summary = {"problem": problem.name, "controller": settings.type, "duration_s": T, "control_rate_hz": sc.control_rate,
+               "reference": "waypoints" if plan is None else "plan",
                "allocation_solver": problem.allocation.solver, "current_ned_m_s": [float(x) for x in sc.current]}
     logctx = RunLog(out, problem_text=problem.text, kind="simulation") if out is not None else None
     if logctx:
@@ -214,6 +223,18 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
             logctx.set_summary(summary)
             logctx.__exit__(*sys.exc_info())
     return summary
+
+
+class _PlanReference:
+    """A planned trajectory as a stepped reference (same interface as WaypointReference)."""
+
+    def __init__(self, plan, dt):
+        self.at, self.dt, self.k = plan.reference(), dt, 0
+
+    def step(self):
+        r = self.at(self.k * self.dt)
+        self.k += 1
+        return r
 
 
 def _ee_error(model, ee_fast, state, r) -> float:

@@ -471,7 +471,10 @@ class Planner:
         ok = bool(st.get("success", False))
         status = st.get("return_status", "unknown")
         if solver == "fatrop":
-            status = "Solve_Succeeded" if ok else f"fatrop status {status}"
+            unified = {"SOLVER_RET_LIMITED": "iteration limit reached", "SOLVER_RET_NAN": "NaN in the evaluation",
+                       "SOLVER_RET_INFEASIBLE": "infeasible"}.get(str(st.get("unified_return_status")), None)
+            status = "Solve_Succeeded" if ok else f"fatrop failed (code {status}" + (f", {unified})" if unified else ")")
+        self.last_stats = st
         fe = float(np.linalg.norm(ee[-1] - s.goal_end_effector)) if s.goal_end_effector is not None else float("nan")
         stats = {"status": str(status), "converged": ok, "solver": solver,
                  "iterations": int(st.get("iter_count", -1)), "solve_time_s": wall,
