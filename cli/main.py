@@ -55,12 +55,16 @@ def cmd_bench(args) -> int:
     r["closed_loop"] = bench.closed_loop_benchmarks(problem, duration=0.5 if args.quick else 5.0, progress=say)
     say("allocation")
     r["allocation"] = bench.allocation_benchmarks(problem, calls=200 if args.quick else 2000)
+    if args.plan and problem.plan is not None:
+        r["plan"] = bench.plan_benchmarks(problem, progress=say)
     say("done")
     if args.json:
         _print_json(r)
     else:
         print(bench.format_model_benchmarks(r["model"]))
         print(bench.format_closed_loop(r["closed_loop"], r["allocation"]))
+        if "plan" in r:
+            print(bench.format_plan_benchmarks(r["plan"]))
     return 0
 
 
@@ -193,6 +197,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("problem", nargs="?", default=None, help="problem (default: the shipped default)")
     b.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     b.add_argument("--quick", action="store_true", help="short loops (a smoke run; rough figures)")
+    b.add_argument("--plan", action="store_true", help="also the planner (N = 50 and 100, fatrop and ipopt; minutes)")
     b.set_defaults(func=cmd_bench)
     m = sub.add_parser("simulate", help="closed-loop simulation of the problem's scenario, logged to MCAP")
     m.add_argument("problem", nargs="?", default=None, help="problem (default: the shipped default)")

@@ -143,3 +143,44 @@ def format_closed_loop(r: dict, alloc: dict) -> str:
         lines.append(f"  {k:<10} {v['us_median']:6.1f} us median, {v['us_p95']:6.1f} us p95 "
                      f"({100 * v['saturated_fraction']:.0f} % saturated)")
     return "\n".join(lines)
+
+
+def plan_benchmarks(problem, knots=(50, 100), solvers=("fatrop", "ipopt"), progress=None) -> dict:
+    """Setup (NLP construction, first-solve symbolic derivatives), cold solve (from the Ruckig
+    guess, solver already built) and warm re-solve (primal and dual of the previous plan) of
+    the problem's [plan], per solver and number of knots.  Slow: minutes."""
+    from .planner import PlanFailed, Planner
+
+    say = progress or (lambda s: None)
+    out = {}
+    for n in knots:
+        for solver in solvers:
+            say(f"plan, {solver}, N = {n}")
+            t0 = time.perf_counter()
+            pl = Planner(problem, solver=solver, knots=n)
+            row = {}
+            try:
+                first = pl.solve()
+                row["first_solve_s"] = time.perf_counter() - t0
+                cold = pl.solve()
+                warm = pl.solve(warm_start=cold)
+                row.update(cold_s=cold.stats["solve_time_s"], cold_iterations=cold.stats["iterations"],
+                           warm_s=warm.stats["solve_time_s"], warm_iterations=warm.stats["iterations"],
+                           objective=cold.stats["objective"], converged=True)
+            except PlanFailed as e:
+                row.update(converged=False, status=e.plan.stats["status"], first_solve_s=time.perf_counter() - t0)
+            out[f"{solver}_N{n}"] = row
+    return out
+
+
+def format_plan_benchmarks(r: dict) -> str:
+    lines = ["planning (default plan): first solve includes building the exact Hessian; cold = solver built, "
+             "Ruckig guess; warm = previous primal and dual"]
+    for k, v in r.items():
+        if v.get("converged"):
+            lines.append(f"  {k:<12} first {v['first_solve_s']:6.1f} s, cold {v['cold_s']:6.2f} s "
+                         f"({v['cold_iterations']} it), warm {v['warm_s']:6.2f} s ({v['warm_iterations']} it), "
+                         f"objective {v['objective']:.6g}")
+        else:
+            lines.append(f"  {k:<12} did not converge ({v['status']}) after {v['first_solve_s']:.1f} s")
+    return "\n".join(lines)
