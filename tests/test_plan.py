@@ -90,3 +90,18 @@ def test_impossible_goal_fails_with_status_3_and_a_reason(tmp_path):
     assert "did not converge" in line and "goal end-effector position" in line and "Traceback" not in r.stderr
     plan = load_plan(out)  # the best iterate is written, marked as not converged
     assert plan.stats["converged"] is False and len(plan.t) == KNOTS + 1
+
+
+def test_minimum_time_is_shorter_than_the_fixed_horizon():
+    """Free final time with time in the objective: the optimal horizon is shorter than the
+    fixed 10 s of the default plan (and inside its bounds)."""
+    import dataclasses
+
+    p = uvms_opt.load_problem()
+    s = dataclasses.replace(p.plan, free_time=True, min_horizon=1.0, max_horizon=20.0,
+                            weights={"effort": 1.0, "energy": 0.0, "time": 0.05})
+    plan = Planner(p, settings=s, knots=KNOTS).solve()
+    assert plan.converged
+    assert 1.0 < plan.horizon < p.plan.horizon - 1.0, plan.horizon
+    assert np.allclose(np.diff(plan.t), plan.horizon / KNOTS)
+    assert np.linalg.norm(plan.end_effector[-1] - s.goal_end_effector) <= s.goal_end_effector_tolerance + 1e-6

@@ -306,14 +306,15 @@ class Planner:
         for k in range(N):
             h = (X[k][-1] if s.free_time else s.horizon) / N
             uk = U[k][:self.nu]
+            # one gap constraint defines all of x_{k+1} (fatrop's structure detection needs it)
             if self.collocation:
                 wk = U[k][self.nu:]
-                opti.subject_to(X[k + 1][:self.nphys] == self.Xend(X[k][:self.nphys], wk))
-                opti.subject_to(self.Col(X[k][:self.nphys], wk, uk, h) == 0)
+                nxt = self.Xend(X[k][:self.nphys], wk)
             else:
-                opti.subject_to(X[k + 1][:self.nphys] == self.F(X[k][:self.nphys], uk, h))
-            if s.free_time:
-                opti.subject_to(X[k + 1][-1] == X[k][-1])
+                nxt = self.F(X[k][:self.nphys], uk, h)
+            opti.subject_to(X[k + 1] == (ca.vertcat(nxt, X[k][-1]) if s.free_time else nxt))
+            if self.collocation:
+                opti.subject_to(self.Col(X[k][:self.nphys], wk, uk, h) == 0)
             if k == 0:
                 con("start state", X[0][:self.nphys] - self.x0, 0.0, 0.0)
                 if s.free_time:
@@ -438,7 +439,10 @@ class Planner:
         except RuntimeError:  # the solver gave up: report its best iterate
             val = opti.debug.value
         wall = time.perf_counter() - t0
-        st = opti.stats()
+        try:
+            st = opti.stats()
+        except RuntimeError:  # the solver did not even start
+            st = {"success": False, "return_status": "solver error before the first iteration"}
         plan = self._extract(val, st, wall, s.solver)
         if not plan.converged:
             worst = ", ".join(f"{name} ({v:.2g})" for name, v in plan.stats["most_violated"][:3]) or "none"
