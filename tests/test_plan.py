@@ -16,7 +16,7 @@ from uvms_opt.plan_io import load_plan
 from uvms_opt.planner import Planner
 
 pytestmark = pytest.mark.slow
-KNOTS = 20
+KNOTS = 20  # for the cheaper cases; the default plan itself has 50
 EXE = Path(sys.executable).parent / "uvms-opt"
 
 
@@ -27,7 +27,7 @@ def uvms(*args):
 @pytest.fixture(scope="module")
 def fatrop_plan(tmp_path_factory):
     out = tmp_path_factory.mktemp("plan") / "plan.mcap"
-    r = uvms("plan", "--knots", str(KNOTS), "--solver", "fatrop", "--json", "--out", str(out))
+    r = uvms("plan", "--solver", "fatrop", "--json", "--out", str(out))  # the default plan, 50 knots
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout), out
 
@@ -35,7 +35,7 @@ def fatrop_plan(tmp_path_factory):
 def test_fatrop_and_ipopt_reach_the_same_optimum(fatrop_plan):
     stats, out = fatrop_plan
     assert stats["converged"] and stats["solver"] == "fatrop"
-    ipopt = Planner(uvms_opt.load_problem(), solver="ipopt", knots=KNOTS).solve()
+    ipopt = Planner(uvms_opt.load_problem(), solver="ipopt").solve()
     assert ipopt.converged
     rel = abs(ipopt.stats["objective"] - stats["objective"]) / abs(stats["objective"])
     assert rel < 1e-4, (ipopt.stats["objective"], stats["objective"])
@@ -65,6 +65,26 @@ def test_plan_respects_bounds_and_reaches_the_goal(fatrop_plan):
     from uvms_opt.allocation import configuration_matrix
     B = configuration_matrix(p.thrusters)
     assert np.allclose(plan.tau[:, :6], plan.thrust @ B.T, atol=1e-9)
+
+
+def test_open_loop_resimulation_ends_at_the_planned_state(fatrop_plan):
+    """The plan's controls, held over each interval, applied open loop to the simulator (RK4,
+    1 ms, the planner's model) end within 1 cm / 0.01 rad of the plan's final state; with the
+    exact |v| of the plant model as well."""
+    from uvms_opt.simulator import Simulator
+
+    p = uvms_opt.load_problem()
+    plan = load_plan(fatrop_plan[1])
+    for model in (p.model.smoothed(p.plan.abs_eps), p.model):
+        sim = Simulator(model, 1e-3, 1, current=p.plan.current)
+        st = sim.reset(plan.eta[0], plan.q[0])
+        steps = int(round((plan.t[1] - plan.t[0]) / 1e-3))
+        for k in range(len(plan.t) - 1):
+            for _ in range(steps):
+                st = sim.step(plan.tau[k])
+        assert np.abs(st.eta[:3] - plan.eta[-1, :3]).max() < 0.01
+        assert np.abs(st.eta[3:] - plan.eta[-1, 3:]).max() < 0.01
+        assert np.abs(st.q - plan.q[-1]).max() < 0.01
 
 
 def test_simulate_tracks_the_plan(fatrop_plan, tmp_path):
