@@ -577,7 +577,7 @@ def parse_problem(data: dict, *, file: str = "<dict>", text: str = "") -> Proble
     from . import scenario as sc
 
     settings = dict(
-        scenario=sc.parse_scenario(top.table("scenario", {}), man.links, len(ths)),
+        scenario=sc.parse_scenario(top.table("scenario", {}), man.links, len(ths), env.current),
         controller=sc.parse_controller(top.table("controller", {}), len(man.links)),
         reference=sc.parse_reference(top.table("reference", {}), man.links),
         allocation=sc.parse_allocation(top.table("allocation", {}), len(ths)),

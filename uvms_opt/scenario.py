@@ -1,6 +1,6 @@
 """Run settings of a problem file: ``[scenario]``, ``[controller]``, ``[reference]`` and
-``[allocation]`` (all optional; the defaults are a scenario that moves vehicle and arm together
-in a 0.2 m/s current).  Validated like the rest of the file (see :mod:`uvms_opt.problem`).
+``[allocation]`` (all optional; the default scenario moves vehicle and arm together in the
+``[environment]`` current; the shipped default problem sets 0.2 m/s).  Validated like the rest of the file (see :mod:`uvms_opt.problem`).
 """
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ class Scenario:
     control_rate: float = 1000.0  #: Hz, controller and allocation rate
     substeps: int = 1  #: RK4 steps of the plant per control period
     log_rate: float = 100.0  #: Hz, rate of the logged messages
-    current: np.ndarray = field(default_factory=lambda: np.array([0.2, 0.0, 0.0]))  #: NED m/s (base value)
+    current: np.ndarray = field(default_factory=lambda: np.zeros(3))  #: NED m/s (base value; default: [environment])
     current_variation: float = 0.0  #: m/s amplitude of a slow sinusoidal variation along the current
     current_period: float = 60.0  #: s, period of that variation
     sigma_c: np.ndarray = field(default_factory=lambda: np.zeros(6))  #: constant body-frame disturbance (N, N m)
@@ -175,7 +175,7 @@ def default_waypoints(links) -> tuple[Waypoint, ...]:
             Waypoint(np.array([1.0, 0.5, 0.5, 0.0, 0.0, 0.0]), q0, 1.0))
 
 
-def parse_scenario(t, links, n_thrusters: int) -> Scenario:
+def parse_scenario(t, links, n_thrusters: int, environment_current=None) -> Scenario:
     n = len(links)
     kw = {}
     kw["duration"] = t.number("duration", 20.0, positive=True)
@@ -184,7 +184,9 @@ def parse_scenario(t, links, n_thrusters: int) -> Scenario:
     kw["log_rate"] = t.number("log_rate", 100.0, positive=True)
     if kw["log_rate"] > kw["control_rate"]:
         t.fail("log_rate", f"cannot exceed control_rate ({kw['control_rate']:g} Hz)")
-    kw["current"] = t.array("current", (3,), [0.2, 0.0, 0.0])
+    # default: the problem's [environment] current (the shipped default problem sets 0.2 m/s here)
+    env_cur = [0.0, 0.0, 0.0] if environment_current is None else [float(x) for x in environment_current]
+    kw["current"] = t.array("current", (3,), env_cur)
     kw["current_variation"] = t.number("current_variation", 0.0, nonneg=True)
     kw["current_period"] = t.number("current_period", 60.0, positive=True)
     kw["sigma_c"] = t.array("sigma_c", (6,), [0.0] * 6)
