@@ -153,3 +153,26 @@ def test_smoothed_model_keeps_the_structure_and_tends_to_the_exact_one():
         assert np.linalg.eigvalsh(s.damping_matrix(q, zeta)).min() >= -1e-10
         diffs.append(np.abs(tau - exact).max())
     assert diffs[0] > diffs[1] > diffs[2] and diffs[2] < 1e-2 * diffs[0] * 1.01
+
+
+def test_joint_friction_and_armature_in_every_algorithm():
+    """With joint armature and viscous joint friction the three algorithms still agree (with a
+    current) and D gains exactly the friction on its joint diagonal."""
+    def edit(raw):
+        for i, lk in enumerate(raw["manipulator"]["links"]):
+            lk["joint"]["armature"] = 0.01 * (i + 1)
+            lk["joint"]["damping"] = 0.2 * (i + 1)
+    m = variant("rov_6dof_arm", edit).model
+    base = PROBLEMS["rov_6dof_arm"].model
+    rng = np.random.default_rng(21)
+    Vc = CURRENTS[1]
+    for _ in range(10):
+        q, eta, zeta, zeta_dot = random_state(rng, m.n_joints)
+        tau = m.inverse_dynamics(q, eta, zeta, zeta_dot, current=Vc)
+        zr, zrd = m.relative_velocity(eta, zeta, Vc), m.relative_acceleration(eta, zeta, zeta_dot, Vc)
+        closed = (m.mass_matrix(q) @ zrd + m.coriolis_matrix(q, zr) @ zr + m.damping_matrix(q, zr) @ zr
+                  + m.restoring_forces(q, eta))
+        assert_close(tau, closed, 1e-9, "NE vs closed form with joint friction")
+        assert_close(m.forward_dynamics(q, eta, zeta, tau, current=Vc), zeta_dot, 1e-9, "ABA with armature")
+        dD = m.damping_matrix(q, zr) - base.damping_matrix(q, zr)
+        assert_close(dD, np.diag(np.r_[np.zeros(6), 0.2 * np.arange(1, 7)]), 1e-12, "joint friction in D")

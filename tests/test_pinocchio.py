@@ -47,3 +47,30 @@ def test_wet_model_differs_from_dry():
     q, eta, zeta, zeta_dot = random_state(rng, m.n_joints)
     assert np.abs(m.mass_matrix(q) - m.dry().mass_matrix(q)).max() > 1.0
     assert np.abs(m.inverse_dynamics(q, eta, zeta, zeta_dot) - m.dry().inverse_dynamics(q, eta, zeta, zeta_dot)).max() > 1.0
+
+
+def test_joint_armature_matches_pinocchio():
+    """Joint armature (reflected rotor inertia) enters M and the inverse/forward dynamics as
+    Pinocchio's ``model.armature`` does."""
+    from conftest import variant
+
+    arm = [0.02, 0.015, 0.01, 0.004]
+
+    def edit(raw):
+        for lk, a in zip(raw["manipulator"]["links"], arm):
+            lk["joint"]["armature"] = a
+    problem = variant("bluerov2_heavy_alpha5", edit)
+    dry = problem.model.dry()
+    model = pinocchio_model(problem)
+    model.armature[6:] = arm
+    data = model.createData()
+    rng = np.random.default_rng(8)
+    for _ in range(10):
+        q, eta, zeta, zeta_dot = random_state(rng, dry.n_joints)
+        qp = pinocchio_configuration(eta, q)
+        M_pin = pin.crba(model, data, qp).copy()
+        M_pin = np.triu(M_pin) + np.triu(M_pin, 1).T
+        assert_close(dry.mass_matrix(q), M_pin, 1e-9, "mass matrix with armature")
+        assert_close(dry.inverse_dynamics(q, eta, zeta, zeta_dot), pin.rnea(model, data, qp, zeta, zeta_dot), 1e-9)
+        tau = rng.normal(size=dry.nv) * 10
+        assert_close(dry.forward_dynamics(q, eta, zeta, tau), pin.aba(model, data, qp, zeta, tau), 1e-9, "aba")

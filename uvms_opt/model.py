@@ -146,6 +146,8 @@ class UVMSModel:
                                     np.asarray(lk.center_of_mass, float), np.asarray(lk.center_of_buoyancy, float),
                                     lk.mass, rho * lk.displaced_volume if wet else 0.0, drag))
         self.links = tuple(links)
+        self.joint_armature = np.array([lk.joint.armature for lk in man.links])
+        self.joint_damping = np.array([lk.joint.damping for lk in man.links])
         self.task = man.task
         self.task_rows = [("x", "y", "z", "wx", "wy", "wz").index(t) for t in man.task]
 
@@ -281,7 +283,9 @@ class UVMSModel:
         # inward: force passed from link k to its parent, joint torques (Eq. 8)
         taus = [None] * n
         for k in range(n - 1, -1, -1):
-            taus[k] = B.dot(B.asvec(self.links[k].S), fs[k])
+            # joint armature (reflected rotor inertia) and viscous joint friction act on q alone
+            taus[k] = (B.dot(B.asvec(self.links[k].S), fs[k]) + self.joint_armature[k] * qdd[k]
+                       + self.joint_damping[k] * qd[k])
             fp = Xs[k].T @ fs[k]
             if k > 0:
                 fs[k - 1] = fs[k - 1] + fp
@@ -338,8 +342,8 @@ class UVMSModel:
             S = Ss[k]
             I = IA[k + 1]
             U = I @ S
-            d = B.dot(S, U)
-            u = tau[6 + k] - B.dot(S, pA[k + 1])
+            d = B.dot(S, U) + self.joint_armature[k]
+            u = tau[6 + k] - B.dot(S, pA[k + 1]) - self.joint_damping[k] * qd[k]
             Ia = I - B.outer(U, U) / d
             pa = pA[k + 1] + Ia @ cs[k] + U * (u / d)
             X = Xs[k]
@@ -414,7 +418,7 @@ class UVMSModel:
         positive definite."""
         B, (q,) = self._inputs(q)
         Js, _, _ = self._body_jacobians(B, q)
-        M = B.zeros(self.nv, self.nv)
+        M = B.asmat(np.diag(np.r_[np.zeros(6), self.joint_armature]))
         for J, I in zip(Js, self._inertias(B)):
             M = M + J.T @ I @ J
         return M
@@ -446,7 +450,8 @@ class UVMSModel:
         zeta = self._maybe_relative(B, zeta, eta, current)
         Js, _, _ = self._body_jacobians(B, q)
         Dm = self._vehicle_damping_matrix(B, zeta[0:6])
-        D = B.block([[Dm, B.zeros(6, self.n_joints)], [B.zeros(self.n_joints, 6), B.zeros(self.n_joints, self.n_joints)]])
+        D = B.block([[Dm, B.zeros(6, self.n_joints)],
+                     [B.zeros(self.n_joints, 6), B.asmat(np.diag(self.joint_damping))]])
         for J, lc in zip(Js[1:], self.links):
             if lc.drag:
                 D = D + J.T @ hydro.link_damping_matrix(B, lc.drag, J @ zeta, self.abs_eps) @ J

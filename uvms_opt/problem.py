@@ -88,6 +88,8 @@ class Joint:
     upper: float  #: rad
     max_velocity: float  #: rad/s
     max_torque: float  #: N m
+    armature: float = 0.0  #: kg m^2, rotor inertia reflected through the gear (on M's joint diagonal)
+    damping: float = 0.0  #: N m s/rad, viscous joint friction (on D's joint diagonal)
 
 
 @dataclass(frozen=True)
@@ -460,7 +462,8 @@ def _link(t: _Table, index: int) -> Link:
             t.fail("skin_friction", "must not be negative")
     jt = t.table("joint")
     joint = Joint(jt.number("lower"), jt.number("upper"), jt.number("max_velocity", positive=True),
-                  jt.number("max_torque", positive=True))
+                  jt.number("max_torque", positive=True), jt.number("armature", 0.0, nonneg=True),
+                  jt.number("damping", 0.0, nonneg=True))
     if not joint.lower < joint.upper:
         jt.fail("lower", f"lower limit {joint.lower:g} must be below upper limit {joint.upper:g}")
     jt.finish()
