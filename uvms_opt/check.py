@@ -95,6 +95,9 @@ def format_summary(s: dict) -> str:
         f"scenario     {s['scenario']['duration_s']:g} s, {s['scenario']['waypoints']} waypoints, current "
         f"{s['scenario']['current_ned_m_s']} m/s NED, controller {s['scenario']['controller']}, "
         f"{s['scenario']['allocation_solver']} allocation",
+        ("plan         none" if s["plan"] is None else
+         f"plan         {s['plan']['knots']} knots, {s['plan']['horizon_s']:g} s, objective {s['plan']['objective']}, "
+         f"{s['plan']['solver']}"),
         "properties   (worst over random states, relative unless noted)",
         f"  Newton-Euler vs closed form      {r['newton_euler_vs_closed_form']:.1e}",
         f"  ABA o RNEA vs identity           {r['aba_vs_rnea']:.1e}",
