@@ -13,14 +13,14 @@ from uvms_opt.backend import NUMPY as B
 from uvms_opt.oracle import dh_fixed_placement, pinocchio_configuration, pinocchio_model
 
 
-@pytest.mark.parametrize("name", SHIPPED)
-def test_dry_model_matches_pinocchio(name):
-    problem = uvms_opt.load_problem(name)
+def _states_against_pinocchio(problem, samples, seed):
+    """Yield (dry model, pinocchio model, data, q, eta, qp) after checking the mass matrix,
+    inverse and forward dynamics of the dry model against Pinocchio at a random state."""
     dry = problem.model.dry()
     model = pinocchio_model(problem)
     data = model.createData()
-    rng = np.random.default_rng(5)
-    for _ in range(25):
+    rng = np.random.default_rng(seed)
+    for _ in range(samples):
         q, eta, zeta, zeta_dot = random_state(rng, dry.n_joints)
         qp = pinocchio_configuration(eta, q)
         M_pin = pin.crba(model, data, qp).copy()
@@ -30,6 +30,13 @@ def test_dry_model_matches_pinocchio(name):
         assert_close(dry.inverse_dynamics(q, eta, zeta, zeta_dot), tau_pin, 1e-9, "rnea")
         tau = rng.normal(size=dry.nv) * 10
         assert_close(dry.forward_dynamics(q, eta, zeta, tau), pin.aba(model, data, qp, zeta, tau), 1e-9, "aba")
+        yield dry, model, data, q, eta, qp
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_dry_model_matches_pinocchio(name):
+    problem = uvms_opt.load_problem(name)
+    for dry, model, data, q, eta, qp in _states_against_pinocchio(problem, 25, 5):
         # end effector: last DH frame, then the tool frame
         pin.forwardKinematics(model, data, qp)
         pe, Re = dry.end_effector_pose(q, eta)
@@ -60,17 +67,9 @@ def test_joint_armature_matches_pinocchio():
         for lk, a in zip(raw["manipulator"]["links"], arm):
             lk["joint"]["armature"] = a
     problem = variant("bluerov2_heavy_alpha5", edit)
-    dry = problem.model.dry()
-    model = pinocchio_model(problem)
-    model.armature[6:] = arm
-    data = model.createData()
-    rng = np.random.default_rng(8)
-    for _ in range(10):
-        q, eta, zeta, zeta_dot = random_state(rng, dry.n_joints)
-        qp = pinocchio_configuration(eta, q)
-        M_pin = pin.crba(model, data, qp).copy()
-        M_pin = np.triu(M_pin) + np.triu(M_pin, 1).T
-        assert_close(dry.mass_matrix(q), M_pin, 1e-9, "mass matrix with armature")
-        assert_close(dry.inverse_dynamics(q, eta, zeta, zeta_dot), pin.rnea(model, data, qp, zeta, zeta_dot), 1e-9)
-        tau = rng.normal(size=dry.nv) * 10
-        assert_close(dry.forward_dynamics(q, eta, zeta, tau), pin.aba(model, data, qp, zeta, tau), 1e-9, "aba")
+    assert list(pinocchio_model(problem).armature[6:]) == arm
+    base = uvms_opt.load_problem("bluerov2_heavy_alpha5").model.dry()
+    for dry, model, data, q, eta, qp in _states_against_pinocchio(problem, 10, 8):
+        # the armature is really there: exactly on the joint diagonal of M
+        dM = dry.mass_matrix(q) - base.mass_matrix(q)
+        assert_close(dM, np.diag(np.r_[np.zeros(6), arm]), 1e-12, "armature on the joint diagonal")

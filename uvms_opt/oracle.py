@@ -29,6 +29,7 @@ def pinocchio_model(problem):
         # the link inertia is given in DH frame k = (joint frame) * fixed
         model.appendBodyToJoint(jid, pin.Inertia(lk.mass, lk.center_of_mass, lk.inertia), fixed)
         parent, placement = jid, fixed
+    model.armature[6:] = [lk.joint.armature for lk in man.links]
     return model
 
 
