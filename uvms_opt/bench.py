@@ -160,7 +160,7 @@ def plan_benchmarks(problem, knots=(50, 100), solvers=("fatrop", "ipopt"), progr
             pl = Planner(problem, solver=solver, knots=n)
             row = {}
             try:
-                first = pl.solve()
+                pl.solve()  # builds the solver and its derivatives
                 row["first_solve_s"] = time.perf_counter() - t0
                 cold = pl.solve()
                 warm = pl.solve(warm_start=cold)
