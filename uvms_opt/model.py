@@ -37,7 +37,7 @@ import numpy as np
 
 from . import hydro
 from . import spatial as sp
-from .backend import CASADI, NUMPY, backend_for, is_symbolic
+from .backend import NUMPY, backend_for
 
 _E3 = np.array([0.0, 0.0, 1.0])
 
@@ -656,4 +656,4 @@ def as_numpy(x) -> np.ndarray:
     return np.asarray(x, float)
 
 
-__all__ = ["UVMSModel", "EarthFrameModel", "as_numpy", "is_symbolic", "CASADI"]
+__all__ = ["UVMSModel", "EarthFrameModel", "as_numpy"]
