@@ -559,7 +559,8 @@ class Allocator:
         t0 = time.perf_counter()
         if self._backend is None:
             status, solver_status, iters, sat = "no_thrusters", "no_thrusters", 0, False
-        elif self.settings.unconstrained_shortcut and self._inside(xu := self._K @ tau_r):
+        elif self._fast is None and self.settings.unconstrained_shortcut and self._inside(xu := self._K @ tau_r):
+            # (with all thrusters working the compiled shortcut above has already decided)
             thrust[self._active] = xu
             status, solver_status, iters, sat = "solved", "unconstrained", 0, False
         else:

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import spatial as sp
+from .backend import NUMPY
 
 # Table 1 of the paper (Walderhaug 1991), smooth circular cylinder.
 RN_CRITICAL_LOW = 2.0e5  #: below: subcritical flow
@@ -54,6 +55,7 @@ class DragPoint:
 
     point: np.ndarray  #: (3,) link frame, m
     E: np.ndarray  #: (3, 3) cylinder axes in link coordinates
+    P: np.ndarray  #: (3, 6) link twist [v; w] -> point velocity in cylinder axes, E^T [I, -S(point)]
     quad_axial: float  #: 1/2 rho C_ax pi r^2 w, N s^2/m^2
     quad_area: float  #: 1/2 rho (2 r L w): multiply by C_D for the cross-flow terms, kg/m
     cd: float | None  #: fixed cross-flow C_D, or None for Table 1 by Reynolds number
@@ -79,8 +81,9 @@ def drag_points(link, rho: float, viscosity: float, model: str, n_points: int,
     out = []
     for p, w in zip(pts, wts):
         w = w * scale
+        p = np.asarray(p, float)
         out.append(DragPoint(
-            point=np.asarray(p, float), E=E,
+            point=p, E=E, P=E.T @ np.hstack([np.eye(3), -sp.skew(NUMPY, p)]),
             quad_axial=0.5 * rho * link.axial_drag_coefficient * math.pi * cyl.radius**2 * w,
             quad_area=0.5 * rho * 2.0 * cyl.radius * cyl.length * w,
             cd=link.drag_coefficient, lin=np.asarray(link.skin_friction, float) * w,
@@ -100,8 +103,7 @@ def point_damping(B, dp: DragPoint, v_rel, abs_eps: float = 0.0):
     ``[v; w]`` (link frame, relative to the water).  Returns ``(d, P)`` with the 3x6 map
     ``P`` from twist to point velocity in cylinder axes, so the link-frame wrench is
     ``P^T diag(d) P v_rel``."""
-    E = B.asmat(dp.E)
-    P = E.T @ B.block([[B.eye(3), -sp.skew(B, B.asvec(dp.point))]])
+    P = B.asmat(dp.P)
     u = P @ v_rel
     if dp.cd is None:
         speed_n = B.sqrt(u[1] * u[1] + u[2] * u[2] + _RN_SPEED_EPS**2)

@@ -294,7 +294,6 @@ class Planner:
                 dist2 = ca.sum1(d * d).T
                 con(f"keep-out {j} (knot {k})", dist2, (ko.radius + self.point_radii) ** 2, np.inf)
 
-        times = [k * s.horizon / N for k in range(N + 1)]
         wp_knots = {}
         for w in s.waypoints:
             k = int(round(w.t / s.horizon * N))
@@ -349,7 +348,6 @@ class Planner:
             J = J + self.weights["time"] * X[N][-1]
         opti.minimize(J)
         self.J = J
-        self.times_guess = np.array(times)
         if s.solver == "fatrop":
             opts = {"expand": True, "structure_detection": "auto", "print_time": False,
                     "fatrop": {"print_level": 5 if self.verbose else 0, "tol": s.tolerance,
