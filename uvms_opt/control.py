@@ -54,13 +54,17 @@ class Reference:
 
 @dataclass
 class Command:
-    """Controller output: ``tau`` (nv) requested generalized force, ``error`` (nv) tracking error
-    (vehicle pose, then joints or task rows), ``error_rate`` (nv), ``compute_time_s``."""
+    """Controller output: ``tau`` (nv) requested generalized force (body wrench at CO [N, N m],
+    then joint torques N m), ``error`` (nv) tracking error (vehicle pose, then joints or task
+    rows), ``error_rate`` (nv), ``compute_time_s``.  A controller that allocates the thrust
+    itself (MPC) also sets ``thrust`` (N per thruster) and ``joint_torque`` (N m)."""
 
     tau: np.ndarray
     error: np.ndarray
     error_rate: np.ndarray
     compute_time_s: float
+    thrust: np.ndarray | None = None
+    joint_torque: np.ndarray | None = None
 
 
 def _wrap(a):

@@ -159,6 +159,7 @@ class Problem:
     reference: object = None  #: :class:`uvms_opt.scenario.ReferenceLimits`
     allocation: object = None  #: :class:`uvms_opt.scenario.AllocationSettings`
     plan: object = None  #: :class:`uvms_opt.plan_settings.PlanSettings`, or None without ``[plan]``
+    mpc: object = None  #: :class:`uvms_opt.mpc_settings.MPCSettings` (defaults without ``[mpc]``)
 
     @cached_property
     def model(self):
@@ -314,7 +315,9 @@ def _field_names() -> frozenset:
         names.update(f.name for f in dataclasses.fields(cls))
     from . import plan_settings as ps
 
-    for cls in (ps.PlanSettings, ps.KeepOut, ps.EEWaypoint):
+    from . import mpc_settings as ms
+
+    for cls in (ps.PlanSettings, ps.KeepOut, ps.EEWaypoint, ms.MPCSettings, ms.MPCWeights):
         names.update(f.name for f in dataclasses.fields(cls))
     names.update({"initial", "eta", "q", "start", "goal", "bounds", "eta_tolerance", "end_effector",
                   "end_effector_tolerance", "end_effector_rpy", "end_effector_rpy_tolerance", "rest",
@@ -585,6 +588,9 @@ def parse_problem(data: dict, *, file: str = "<dict>", text: str = "") -> Proble
         reference=sc.parse_reference(top.table("reference", {}), man.links),
         allocation=sc.parse_allocation(top.table("allocation", {}), len(ths)),
     )
+    from .mpc_settings import parse_mpc
+
+    settings["mpc"] = parse_mpc(top.table("mpc", {}), len(man.links))
     if top.has("plan"):
         from .plan_settings import parse_plan
 

@@ -1,0 +1,501 @@
+"""Nonlinear model-predictive control of vehicle and arm: ``controller.step(t, state, reference)``.
+
+The optimal-control problem, solved every ``1 / rate`` s on the controller's model (the
+body-frame model of Eq. (14), with the current through the relative velocity):
+
+* state ``x = [eta (6, NED m / zyx rad); q (N, rad); zeta = [nu; qdot] (6 + N, body FRD)]``,
+  control ``u = [f (thrusts, N); tau_m (joint torques, N m)]`` held over each interval, so
+  the thrust allocation is inside the MPC (``tau = [B f; tau_m]``);
+* multiple shooting over ``horizon`` intervals of ``step`` s, each ``integrator_steps`` RK4
+  steps through the forward dynamics;
+* least-squares tracking of the reference over the horizon (a Ruckig trajectory or a plan):
+  vehicle pose, joints, body velocities, end-effector position, the generalized force's
+  deviation from the reference's inverse dynamics, and a small thrust regularisation; the
+  terminal state weighted ``terminal`` times;
+* bounds as in the planner: thrusts (failed thrusters at 0) and joint torques as box bounds,
+  joint positions and velocities (and the plan's depth range and roll/pitch limits) on every
+  predicted state after the first.
+
+Solution: Gauss-Newton SQP.  Each iteration linearises the shooting map (exact RK4
+sensitivities, from the forward dynamics and the Jacobian of the recursive Newton-Euler
+algorithm: ``d zeta_dot / dx = -M^-1 d RNEA / dx``, three times cheaper than differentiating
+the articulated-body algorithm) and the residuals, condenses the QP onto the controls
+(``O(N^2)`` block recursions) and solves it with daqp (exact active set) or proxsuite.  In
+``rti`` mode one iteration per period from the previous solution shifted by one period (the
+real-time iteration of Diehl et al.), in ``converged`` mode iterations until the step is
+below ``tolerance``.  ``solver = "fatrop"`` or ``"ipopt"`` solves the same OCP to convergence
+with CasADi's NLP solvers instead (see :class:`_NLPSolver`).  The stage functions (one ODE
+stage with its Jacobian, one residual with its Jacobian) are generated as C, compiled once
+and cached like the model's fast paths; the horizon is a serial map over them.
+
+A failed solve (QP infeasible or not solved, non-finite step) keeps the previous solution
+shifted by one period, applies its first control and is counted (``failed_steps``).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from . import spatial as sp
+from .allocation import configuration_matrix
+from .backend import CASADI as B
+from .backend import NUMPY as NB
+from .compiled import FastFunction, compile_functions
+from .control import Command, _jr_inv_and_bias, _wrap
+
+__all__ = ["MPCController", "MPCStats", "ReferenceTable"]
+
+
+class ReferenceTable:
+    """A reference sampled every ``dt`` s from ``t = 0``: ``P, V, A`` (K, 6 + N) hold
+    ``[eta; q]`` (NED m, zyx rad, rad), their rates and accelerations.  Times past the end
+    hold the last pose at rest.  Used for the MPC's preview and, stepped, as the loop's
+    reference (so both see the same numbers)."""
+
+    def __init__(self, P, V, A, dt: float):
+        self.P, self.V, self.A, self.dt = np.asarray(P), np.asarray(V), np.asarray(A), float(dt)
+        self.n6 = 6
+        self.k = 0
+
+    @classmethod
+    def from_stepper(cls, stepper, steps: int, dt: float) -> "ReferenceTable":
+        """Sample an object with ``step() -> Reference`` (e.g. WaypointReference) ``steps`` times."""
+        rows = [tuple(a.copy() for a in stepper.step().stacked()) for _ in range(steps)]
+        P, V, A = (np.array([r[i] for r in rows]) for i in range(3))
+        return cls(P, V, A, dt)
+
+    @classmethod
+    def from_function(cls, at, steps: int, dt: float) -> "ReferenceTable":
+        """Sample ``at(t) -> Reference`` (e.g. ``Plan.reference()``) at ``k dt``, k < steps."""
+        rows = [at(k * dt).stacked() for k in range(steps)]
+        return cls(*(np.array([r[i] for r in rows]) for i in range(3)), dt)
+
+    def sample(self, times: np.ndarray):
+        """``(P, V, A)`` at ``times`` (s), each (len(times), 6 + N), nearest sample."""
+        idx = np.rint(np.asarray(times) / self.dt).astype(int)
+        last = len(self.P) - 1
+        past = idx > last
+        idx = np.clip(idx, 0, last)
+        P, V, A = self.P[idx], self.V[idx].copy(), self.A[idx].copy()
+        V[past] = 0.0
+        A[past] = 0.0
+        return P, V, A
+
+    def step(self):
+        """The next sample as a :class:`~uvms_opt.control.Reference` (WaypointReference's interface)."""
+        from .control import Reference
+
+        k = min(self.k, len(self.P) - 1)
+        self.k += 1
+        p, v, a = self.P[k], self.V[k], self.A[k]
+        if self.k > len(self.P):
+            v, a = v * 0, a * 0
+        return Reference(p[:6], v[:6], a[:6], p[6:], v[6:], a[6:], (p, v, a))
+
+
+@dataclass
+class MPCStats:
+    """Per-solve records: wall time (s), SQP iterations, QP status, failed flag."""
+
+    solve_time_s: list = field(default_factory=list)
+    iterations: list = field(default_factory=list)
+    failed: list = field(default_factory=list)
+    cost: list = field(default_factory=list)
+
+    def summary(self) -> dict:
+        t = np.array(self.solve_time_s) * 1e3 if self.solve_time_s else np.array([np.nan])
+        it = np.array(self.iterations) if self.iterations else np.array([0])
+        return {"solver_step_ms_median": float(np.median(t)), "solver_step_ms_p95": float(np.percentile(t, 95)),
+                "solver_step_ms_max": float(np.max(t)), "failed_steps": int(sum(self.failed)),
+                "solver_steps": len(self.solve_time_s), "solver_iterations_mean": float(np.mean(it))}
+
+
+def _stage_functions(model, Bmat, n_thr, u_scale):
+    """SX functions: ``ode_jac(x, u, current) -> (x_dot, [dx_dot/dx, dx_dot/du])`` and
+    ``residual(x, u, p_ref, v_ref, a_ref, current, w) -> (r, dr/dx, dr/du, u_ff)``; controls
+    enter the residual scaled by ``u_scale`` (their largest magnitudes)."""
+    n = model.n_joints
+    nv, nx, nu = model.nv, 12 + 2 * model.n_joints, n_thr + model.n_joints
+    S = ca.SX.sym
+    x, u, cur = S("x", nx), S("u", nu), S("current", 3)
+    Bm = ca.DM(Bmat)
+    eta, q, zeta = x[0:6], x[6:6 + n], x[6 + n:]
+    tau = ca.vertcat(Bm @ u[:n_thr], u[n_thr:])
+    zd = model.forward_dynamics(q, eta, zeta, tau, cur)
+    R = sp.rpy_matrix(B, eta[3], eta[4], eta[5])
+    T = sp.euler_rate_matrix(B, eta[3], eta[4])
+    kin = ca.vertcat(R @ zeta[0:3], T @ zeta[3:6], zeta[6:])
+    # d zeta_dot / dx from the implicit function RNEA(x, zeta_dot) = tau: -M^-1 dRNEA/dx
+    zd_s = S("zd", nv)
+    rnea = model.inverse_dynamics(q, eta, zeta, zd_s, cur)
+    jac_rnea = ca.Function("jr", [x, zd_s, cur], [ca.jacobian(rnea, x)])(x, zd, cur)
+    M = model.mass_matrix(q)
+    dtau_du = ca.blockcat([[Bm, ca.DM.zeros(6, n)], [ca.DM.zeros(n, n_thr), ca.DM.eye(n)]])
+    dzd = ca.solve(M, ca.horzcat(-jac_rnea, dtau_du))
+    J = ca.vertcat(ca.horzcat(ca.jacobian(kin, x), ca.DM.zeros(12 - 6 + n, nu)), dzd)
+    # outputs dense: the buffer interface writes nonzeros only
+    ode_jac = ca.Function("mpc_ode_jac", [x, u, cur], [ca.vertcat(kin, zd), ca.densify(J)], ["x", "u", "current"],
+                          ["x_dot", "jac"])
+    ode = ca.Function("mpc_ode", [x, u, cur], [ca.vertcat(kin, zd)], ["x", "u", "current"], ["x_dot"])
+
+    # residuals against the reference (p, v, a = [eta; q] and its derivatives)
+    pr, vr, ar = S("p_ref", 6 + n), S("v_ref", 6 + n), S("a_ref", 6 + n)
+    JRi, _, _ = _jr_inv_and_bias(pr[0:6], ca.DM.zeros(6))
+    nu_r = JRi @ vr[0:6]
+    JRi, JRd_nu, _ = _jr_inv_and_bias(pr[0:6], nu_r)
+    zeta_r = ca.vertcat(nu_r, vr[6:])
+    zd_r = ca.vertcat(JRi @ (ar[0:6] - JRd_nu), ar[6:])
+    # the reference's feedforward: inverse dynamics, the wrench allocated by least squares
+    tau_ff = model.inverse_dynamics(pr[6:], pr[0:6], zeta_r, zd_r, cur)
+    u_ff = ca.vertcat(ca.DM(np.linalg.pinv(Bmat)) @ tau_ff[0:6], tau_ff[6:])
+    pe, _ = model.end_effector_pose(q, eta)
+    pe_r, _ = model.end_effector_pose(pr[6:], pr[0:6])
+    e = ca.vertcat(eta[0:3] - pr[0:3], _wrap(eta[3:6] - pr[3:6]), q - pr[6:], zeta - zeta_r, pe - pe_r,
+                   (u - u_ff) / ca.DM(u_scale))
+    w = S("sqrt_w", e.shape[0])
+    r = w * e
+    residual = ca.Function("mpc_residual", [x, u, pr, vr, ar, cur, w],
+                           [r, ca.densify(ca.jacobian(r, x)), ca.densify(ca.jacobian(r, u)), u_ff],
+                           ["x", "u", "p_ref", "v_ref", "a_ref", "current", "sqrt_w"], ["r", "r_x", "r_u", "u_ff"])
+    return ode_jac, ode, residual
+
+
+class MPCController:
+    """Nonlinear MPC with the step contract of the feedback-linearisation controller.
+
+    ``step(t, state, reference)`` is called every plant control period ``dt``; the OCP is
+    solved at ``t = 0, 1/rate, 2/rate, ...`` and the first control held in between.  The
+    returned :class:`~uvms_opt.control.Command` carries ``thrust`` (N per thruster) and
+    ``joint_torque`` (N m) directly (no separate allocation) and ``tau = [B f; tau_m]``.
+
+    Parameters
+    ----------
+    problem : Problem
+        Thrusters, joint limits and (if present) the plan's depth / roll-pitch bounds.
+    model : UVMSModel
+        The controller's model (may differ from the plant's).
+    settings : MPCSettings
+    dt : float
+        Plant control period (s); ``1 / rate`` must be a multiple of it.
+    preview : ReferenceTable
+        The reference over time (for the horizon).
+    current : (3,) NED m/s
+        The current the controller assumes.
+    """
+
+    def __init__(self, problem, model, settings, dt: float, preview: ReferenceTable, current=None,
+                 compile: bool = True):
+        self.problem, self.model, self.s = problem, model, settings
+        self.n, self.nv = model.n_joints, model.nv
+        n = self.n
+        self.nx = 12 + 2 * n
+        self.Bmat = configuration_matrix(problem.thrusters)
+        self.n_thr = self.Bmat.shape[1]
+        self.nu = self.n_thr + n
+        self.N = settings.horizon
+        self.h = settings.interval
+        self.period = 1.0 / settings.rate
+        self.every = int(round(self.period / dt))
+        if self.every < 1 or abs(self.every * dt - self.period) > 1e-9 * max(1.0, self.period):
+            raise ValueError(f"mpc.rate: the MPC period 1/{settings.rate:g} s must be a multiple of the control "
+                             f"period {dt:g} s")
+        self.dt = float(dt)
+        self.preview = preview
+        self.current = np.zeros(3) if current is None else np.asarray(current, float)
+        links = problem.manipulator.links
+        self.lb_u = np.r_[[t.min_thrust for t in problem.thrusters], [-lk.joint.max_torque for lk in links]]
+        self.ub_u = np.r_[[t.max_thrust for t in problem.thrusters], [lk.joint.max_torque for lk in links]]
+        for i, th in enumerate(problem.thrusters):
+            if th.failed:
+                self.lb_u[i] = self.ub_u[i] = 0.0
+        self._state_bounds(problem)
+        # controls scaled by their largest magnitude (in the residual and in the QP)
+        self.u_scale = np.r_[[max(t.max_thrust, -t.min_thrust) for t in problem.thrusters],
+                             [lk.joint.max_torque for lk in links]]
+        w = settings.weights
+        state_w = np.r_[w.eta, w.q, w.zeta, np.full(3, w.end_effector)]
+        self.w_stage = np.sqrt(np.r_[state_w, np.full(self.n_thr, w.thrust), w.joint_torque])
+        self.w_term = np.sqrt(np.r_[w.terminal * state_w, np.zeros(self.nu)])
+        self.nr = len(self.w_stage)
+        ode_jac, ode, residual = _stage_functions(model, self.Bmat, self.n_thr, self.u_scale)
+        if compile:
+            fns, self.compiled, _ = compile_functions([ode_jac, ode, residual], "uvms_mpc_stage")
+            ode_jac, ode, residual = fns["mpc_ode_jac"], fns["mpc_ode"], fns["mpc_residual"]
+        else:
+            self.compiled = False
+        N = self.N
+        self._ode_jac = FastFunction(ode_jac.map(N), batch=N)
+        self._ode = FastFunction(ode.map(N), batch=N)
+        self._res = FastFunction(residual.map(N + 1), batch=N + 1)
+        for f in (self._ode_jac, self._ode):
+            f.inputs[2][:] = self.current
+        self._res.inputs[5][:] = self.current
+        self._res.inputs[6][:N] = self.w_stage
+        self._res.inputs[6][N] = self.w_term
+        self.X = None  # (N+1, nx) predicted states
+        self.U = None  # (N, nu) controls
+        self.active = None  # daqp working set (warm start)
+        self.stats = MPCStats()
+        self.k = 0
+        self._held = None
+        self.fail_next = 0  # tests: make the next solves fail
+
+    # ------------------------------------------------------------------ set-up helpers
+    def _state_bounds(self, problem):
+        n = self.n
+        links = problem.manipulator.links
+        idx, lo, hi = [], [], []
+        if self.s.state_constraints:
+            for j, lk in enumerate(links):
+                idx += [6 + j, 12 + n + j]
+                lo += [lk.joint.lower, -lk.joint.max_velocity]
+                hi += [lk.joint.upper, lk.joint.max_velocity]
+            plan = problem.plan
+            if plan is not None:
+                rp = plan.roll_pitch_limit
+                for i, (a, b) in ((2, plan.depth), (3, (-rp, rp)), (4, (-rp, rp))):
+                    if np.isfinite(a) and np.isfinite(b):
+                        idx.append(i)
+                        lo.append(a)
+                        hi.append(b)
+        self.sel = np.array(idx, dtype=int)
+        self.lb_x, self.ub_x = np.array(lo, float), np.array(hi, float)
+
+    def fail_thruster(self, i: int):
+        """Thruster ``i`` is out of service from now on (its thrust bounded to 0)."""
+        self.lb_u[i] = self.ub_u[i] = 0.0
+        if self.U is not None:
+            self.U[:, i] = 0.0
+
+    def reset(self):
+        self.X = self.U = self.active = None
+        self.k = 0
+
+    # ------------------------------------------------------------------ the step contract
+    def step(self, t: float, state, reference=None) -> Command:
+        """The command for the plant state ``state`` at time ``t`` (s); solves the OCP every
+        ``1 / rate`` s and holds its first control in between."""
+        t0 = time.perf_counter()
+        if self.k % self.every == 0 or self._held is None:
+            x0 = np.concatenate([state.eta, state.q, state.nu, state.qdot])
+            u = self.solve(t, x0)
+            f, tm = u[:self.n_thr].copy(), u[self.n_thr:].copy()
+            self._held = (f, tm, np.concatenate([self.Bmat @ f, tm]))
+        self.k += 1
+        f, tm, tau = self._held
+        P, V, _ = self.preview.sample(np.array([t]))
+        e = np.concatenate([state.eta[0:3] - P[0, 0:3], _wrap_np(state.eta[3:6] - P[0, 3:6]), state.q - P[0, 6:]])
+        R = sp.rpy_matrix(NB, *state.eta[3:6])
+        eta_dot = np.r_[R @ state.nu[:3], sp.euler_rate_matrix(NB, state.eta[3], state.eta[4]) @ state.nu[3:]]
+        ed = np.concatenate([eta_dot - V[0, :6], state.qdot - V[0, 6:]])
+        return Command(tau, e, ed, time.perf_counter() - t0, thrust=f, joint_torque=tm)
+
+    # ------------------------------------------------------------------ the OCP
+    def solve(self, t: float, x0: np.ndarray) -> np.ndarray:
+        """Solve (rti: one SQP iteration) the OCP from ``x0`` at time ``t``; returns ``u_0``."""
+        t0 = time.perf_counter()
+        self._warm(t, x0)
+        times = t + self.h * np.arange(self.N + 1)
+        P, V, A = self.preview.sample(times)
+        self._res.inputs[2][:], self._res.inputs[3][:], self._res.inputs[4][:] = P, V, A
+        iters, ok, cost = 0, True, math.nan
+        max_it = 1 if self.s.mode == "rti" else self.s.max_iterations
+        X, U = self.X.copy(), self.U.copy()
+        while iters < max_it:
+            iters += 1
+            step = self._sqp_step(X, U, x0)
+            if step is None:
+                ok = False
+                break
+            dX, dU, cost = step
+            X += dX
+            U += dU
+            if np.max(np.abs(dU)) <= self.s.tolerance * (1.0 + np.max(np.abs(U))):
+                break
+        if ok:
+            self.X, self.U = X, U
+        else:  # keep the shifted previous solution (already in self.X, self.U)
+            self.active = None
+        self.U = np.clip(self.U, self.lb_u, self.ub_u)
+        self.stats.solve_time_s.append(time.perf_counter() - t0)
+        self.stats.iterations.append(iters)
+        self.stats.failed.append(not ok)
+        self.stats.cost.append(cost)
+        self._last_t = t
+        return self.U[0]
+
+    def _warm(self, t, x0):
+        """Initial guess: the previous solution shifted to ``t``, or (first call) ``x0`` held
+        with the reference's feedforward allocated by least squares."""
+        N, h = self.N, self.h
+        if self.X is None:
+            self.X = np.tile(x0, (N + 1, 1))
+            P, V, A = self.preview.sample(t + h * np.arange(N + 1))
+            self._res.inputs[0][:] = self.X
+            self._res.inputs[1][:N] = 0.0
+            self._res.inputs[2][:], self._res.inputs[3][:], self._res.inputs[4][:] = P, V, A
+            self._res.eval()
+            self.U = np.clip(self._res.outputs[3][:N], self.lb_u, self.ub_u)
+        else:
+            shift = (t - self._last_t) / h
+            if abs(shift - round(shift)) < 1e-9:
+                s = int(round(shift))
+                if s > 0:
+                    self.X = np.vstack([self.X[s:], np.repeat(self.X[-1:], min(s, N + 1), axis=0)])[:N + 1]
+                    self.U = np.vstack([self.U[s:], np.repeat(self.U[-1:], min(s, N), axis=0)])[:N]
+            else:
+                tk = np.arange(N + 1) * h
+                tn = np.minimum(tk + (t - self._last_t), tk[-1])
+                self.X = np.array([np.interp(tn, tk, c) for c in self.X.T]).T
+                iu = np.minimum((tn[:N] / h).astype(int), N - 1)
+                self.U = self.U[iu]
+        # the measured state, with its angles unwrapped next to the prediction
+        x0 = x0.copy()
+        x0[3:6] = self.X[0, 3:6] + _wrap_np(x0[3:6] - self.X[0, 3:6])
+        self._x0 = x0
+
+    def _sqp_step(self, X, U, x0):
+        """One Gauss-Newton step at ``(X, U)``: returns ``(dX, dU, cost)`` or None on failure."""
+        N, nx, nu = self.N, self.nx, self.nu
+        x0 = self._x0
+        xn, Aa, Bb = self._rk4_sensitivities(X[:N], U)
+        d = xn - X[1:]
+        res = self._res
+        res.inputs[0][:] = X
+        res.inputs[1][:N] = U
+        res.inputs[1][N] = U[-1]
+        res.eval()
+        r = res.outputs[0]
+        Jx = res.outputs[1].reshape(N + 1, nx, self.nr).transpose(0, 2, 1)
+        Ju = res.outputs[2].reshape(N + 1, nu, self.nr).transpose(0, 2, 1)
+        cost = 0.5 * float(np.sum(r * r))
+        Q = np.einsum("kri,krj->kij", Jx, Jx)
+        Sx = np.einsum("kri,krj->kij", Jx, Ju)
+        Ru = np.einsum("kri,krj->kij", Ju, Ju)
+        qx = np.einsum("kri,kr->ki", Jx, r)
+        qu = np.einsum("kri,kr->ki", Ju, r)
+        # offsets c_k (dU = 0) and sensitivities Xs[k] = d dx_k / d dU
+        c = np.zeros((N + 1, nx))
+        c[0] = x0 - X[0]
+        Xs = np.zeros((N + 1, nx, N * nu))
+        for k in range(N):
+            c[k + 1] = Aa[k] @ c[k] + d[k]
+            if k:
+                Xs[k + 1, :, :k * nu] = Aa[k] @ Xs[k, :, :k * nu]
+            Xs[k + 1, :, k * nu:(k + 1) * nu] = Bb[k]
+        # backward recursions: W_k = Q_k + A_k^T W_k+1 A_k, lam_k = Q_k c_k + q_k + A_k^T lam_k+1
+        H = np.zeros((N * nu, N * nu))
+        g = np.zeros(N * nu)
+        W = Q[N]
+        lam = Q[N] @ c[N] + qx[N]
+        for j in range(N - 1, -1, -1):
+            WB = W @ Bb[j]
+            blk = slice(j * nu, (j + 1) * nu)
+            H[blk, blk] = Bb[j].T @ WB + Ru[j]
+            g[blk] = Bb[j].T @ lam + Sx[j].T @ c[j] + qu[j]
+            if j:
+                cross = Aa[j].T @ WB + Sx[j]
+                H[:j * nu, blk] = Xs[j, :, :j * nu].T @ cross
+                H[blk, :j * nu] = H[:j * nu, blk].T
+                lam = Q[j] @ c[j] + qx[j] + Aa[j].T @ lam
+                W = Q[j] + Aa[j].T @ W @ Aa[j]
+        lb = np.tile(self.lb_u, N) - U.ravel()
+        ub = np.tile(self.ub_u, N) - U.ravel()
+        if len(self.sel):
+            Ac = Xs[1:, self.sel, :].reshape(N * len(self.sel), N * nu)
+            base = (X[1:, self.sel] + c[1:, self.sel]).ravel()
+            lbA = np.tile(self.lb_x, N) - base
+            ubA = np.tile(self.ub_x, N) - base
+        else:
+            Ac, lbA, ubA = np.zeros((0, N * nu)), np.zeros(0), np.zeros(0)
+        if self.fail_next > 0:
+            self.fail_next -= 1
+            return None
+        # the QP in the scaled controls z = dU / s
+        sc = np.tile(self.u_scale, N)
+        z = self._qp(H * np.outer(sc, sc), g * sc, Ac * sc, lb / sc, ub / sc, lbA, ubA)
+        if z is None or not np.all(np.isfinite(z)):
+            return None
+        dU = z * sc
+        dXf = np.einsum("kij,j->ki", Xs, dU) + c
+        return dXf, dU.reshape(N, nu), cost
+
+    def _qp(self, H, g, Ac, lb, ub, lbA, ubA):
+        if self.s.qp_solver == "daqp":
+            import daqp
+
+            bu = np.r_[ub, ubA]
+            bl = np.r_[lb, lbA]
+            sense = np.zeros(len(bu), dtype=np.int32)
+            x, _, flag, _ = daqp.solve(H, g, Ac, bu, bl, sense, iter_limit=2000)
+            return x if flag in (1, 2) else None
+        import proxsuite
+
+        n, m = H.shape[0], Ac.shape[0]
+        qp = proxsuite.proxqp.dense.QP(n, 0, m, True)
+        qp.settings.eps_abs = 1e-9
+        qp.settings.verbose = False
+        qp.init(H, g, None, None, Ac if m else None, lbA if m else None, ubA if m else None, lb, ub)
+        qp.solve()
+        if qp.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED:
+            return None
+        return qp.results.x.copy()
+
+    def _rk4_sensitivities(self, X, U):
+        """``x_next`` (N, nx) of every interval and its Jacobians A (N, nx, nx), B (N, nx, nu)."""
+        N, nx, nu = self.N, self.nx, self.nu
+        m = self.s.integrator_steps
+        dt = self.h / m
+        f = self._ode_jac
+        f.inputs[1][:] = U
+        x = X.copy()
+        S = np.zeros((N, nx, nx + nu))
+        S[:, :, :nx] = np.eye(nx)
+        for _ in range(m):
+            acc_x, acc_S = np.zeros_like(x), np.zeros_like(S)
+            kx, kS = None, None
+            for c, wgt in ((0.0, 1.0), (0.5, 2.0), (0.5, 2.0), (1.0, 1.0)):
+                xs = x if kx is None else x + c * dt * kx
+                Ss = S if kS is None else S + c * dt * kS
+                f.inputs[0][:] = xs
+                f.eval()
+                kx = f.outputs[0].copy()
+                J = f.outputs[1].reshape(N, nx + nu, nx).transpose(0, 2, 1)
+                kS = np.matmul(J[:, :, :nx], Ss)
+                kS[:, :, nx:] += J[:, :, nx:]
+                acc_x += wgt * kx
+                acc_S += wgt * kS
+            x = x + dt / 6 * acc_x
+            S = S + dt / 6 * acc_S
+        return x, S[:, :, :nx], S[:, :, nx:]
+
+    def rollout(self, x0, U):
+        """States (N+1, nx) from ``x0`` under the controls ``U`` (N, nu) with the MPC's own
+        discretisation (for tests and diagnostics)."""
+        N = self.N
+        m = self.s.integrator_steps
+        dt = self.h / m
+        X = np.zeros((N + 1, self.nx))
+        X[0] = x0
+        for k in range(N):
+            x = X[k]
+            for _ in range(m):
+                k1 = self._ode1(x, U[k])
+                k2 = self._ode1(x + 0.5 * dt * k1, U[k])
+                k3 = self._ode1(x + 0.5 * dt * k2, U[k])
+                k4 = self._ode1(x + dt * k3, U[k])
+                x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            X[k + 1] = x
+        return X
+
+    def _ode1(self, x, u):
+        tau = np.concatenate([self.Bmat @ u[:self.n_thr], u[self.n_thr:]])
+        return np.asarray(self.model.state_derivative(x, tau, self.current), float).ravel()
+
+
+def _wrap_np(a):
+    return np.arctan2(np.sin(a), np.cos(a))
