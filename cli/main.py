@@ -201,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=cmd_bench)
     m = sub.add_parser("simulate", help="closed-loop simulation of the problem's scenario, logged to MCAP")
     m.add_argument("problem", nargs="?", default=None, help="problem (default: the shipped default)")
-    m.add_argument("--controller", default=None, help="fbl (default) or fbl_task")
+    m.add_argument("--controller", default=None, help="fbl (default), fbl_task or mpc")
     m.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's)")
     m.add_argument("--out", default="run.mcap", help="MCAP result file (default: run.mcap)")
     m.add_argument("--json", action="store_true", help="print the summary as one JSON object")

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .allocation import Allocator
+from .allocation import Allocation, Allocator
 from .control import FeedbackLinearization
 from .log import RunLog, array_schema
 from .reference import WaypointReference
@@ -124,7 +124,7 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
     Parameters
     ----------
     problem : Problem
-    controller : "fbl" or "fbl_task", optional (default: the problem's ``[controller] type``)
+    controller : "fbl", "fbl_task" or "mpc", optional (default: the problem's ``[controller] type``)
     duration : float, optional (s; default: the scenario's)
     out : path, optional
         MCAP result file; written completely whatever ends the run.
@@ -151,7 +151,6 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
     cur = current_function(sc)
     sim = Simulator(plant, dt, sc.substeps, current=cur, sigma_c=sc.sigma_c, vortex_shedding=sc.vortex_shedding,
                     seed=sc.seed, compile=compile)
-    ctrl = FeedbackLinearization(nominal, settings, dt, current=sc.current, compile=compile)
     failed0 = [i for i, th in enumerate(problem.thrusters) if th.failed]
     alloc = Allocator(problem, solver=problem.allocation.solver, regularization=problem.allocation.regularization,
                       failed=failed0)
@@ -159,6 +158,16 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
         ref = WaypointReference(sc.initial_eta, sc.initial_q, sc.waypoints, problem.reference, dt)
     else:
         ref = _PlanReference(plan, dt)
+    mpc = settings.type == "mpc"
+    if mpc:
+        from .mpc import MPCController, ReferenceTable
+
+        # the MPC previews the reference: sample it once over the run and its last horizon
+        ahead = steps + int(math.ceil((problem.mpc.horizon + 1) * problem.mpc.interval / dt)) + 1
+        ref = ReferenceTable.from_stepper(ref, ahead, dt)
+        ctrl = MPCController(problem, nominal, problem.mpc, dt, ref, current=sc.current, compile=compile)
+    else:
+        ctrl = FeedbackLinearization(nominal, settings, dt, current=sc.current, compile=compile)
     ee = nominal.compiled().end_effector_pose if compile else None
     state = sim.reset(sc.initial_eta, sc.initial_q)
     n, n_thr = nominal.n_joints, len(problem.thrusters)
@@ -168,11 +177,20 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
     log_every = max(1, int(round(sc.control_rate / sc.log_rate)))
     summary = {"problem": problem.name, "controller": settings.type, "duration_s": T, "control_rate_hz": sc.control_rate,
                "reference": "waypoints" if plan is None else "plan",
-               "allocation_solver": problem.allocation.solver, "current_ned_m_s": [float(x) for x in sc.current]}
+               "allocation_solver": "inside the MPC" if mpc else problem.allocation.solver,
+               "current_ned_m_s": [float(x) for x in sc.current]}
+    if mpc:
+        m_s = problem.mpc
+        summary.update({"mpc_mode": m_s.mode, "mpc_solver": m_s.solver, "mpc_horizon": m_s.horizon,
+                        "mpc_rate_hz": m_s.rate, "mpc_step_s": m_s.interval})
+    lb_thr = np.array([th.min_thrust for th in problem.thrusters])
+    ub_thr = np.array([th.max_thrust for th in problem.thrusters])
+    max_tq = np.array([lk.joint.max_torque for lk in problem.manipulator.links])
     logctx = RunLog(out, problem_text=problem.text, kind="simulation") if out is not None else None
     if logctx:
         logctx.__enter__()
     status = "finished"
+    violation = 0.0  # largest excess of a controller-allocated command over its bounds
     wall0 = time.perf_counter()
     try:
         chans = _channels(logctx, n, n_thr) if logctx else None
@@ -182,12 +200,20 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
             t = k * dt
             if t + 1e-12 >= next_failure:
                 while pending_failures and pending_failures[0].time <= t + 1e-12:
-                    alloc.fail_thruster(pending_failures.pop(0).index)
+                    i_failed = pending_failures.pop(0).index
+                    alloc.fail_thruster(i_failed)
+                    if mpc:
+                        ctrl.fail_thruster(i_failed)
                 next_failure = pending_failures[0].time if pending_failures else math.inf
             r = ref.step()
             cmd = ctrl.step(t, state, r)
             t1 = time.perf_counter()
-            a = alloc.allocate(cmd.tau[:6], cmd.tau[6:])
+            if cmd.thrust is None:
+                a = alloc.allocate(cmd.tau[:6], cmd.tau[6:])
+            else:  # allocated inside the controller: the thrusters still saturate and fail
+                a = _applied(cmd, alloc, lb_thr, ub_thr, max_tq)
+                violation = max(violation, float(np.max(np.r_[cmd.thrust - ub_thr, lb_thr - cmd.thrust,
+                                                              np.abs(cmd.joint_torque) - max_tq])))
             t_alloc = time.perf_counter() - t1
             applied = np.concatenate((a.wrench, a.joint_torque))
             if joint_mode:
@@ -214,6 +240,9 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
     finally:
         wall = time.perf_counter() - wall0
         summary.update(metrics.summary())
+        summary.update(_solver_summary(ctrl, metrics) if mpc else _solver_summary(None, metrics))
+        if mpc:
+            summary["command_bound_violation"] = violation
         summary["simulated_s"] = metrics.n * dt
         summary["real_time_factor"] = metrics.n * dt / wall if wall > 0 else float("nan")
         summary["wall_time_s"] = wall
@@ -223,6 +252,35 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
             logctx.set_summary(summary)
             logctx.__exit__(*sys.exc_info())
     return summary
+
+
+def _applied(cmd, alloc, lb, ub, max_tq) -> Allocation:
+    """What the thrusters and joints deliver of a controller-allocated command."""
+    f = np.minimum(np.maximum(cmd.thrust, lb), ub)
+    failed = list(alloc.failed)
+    f[failed] = 0.0
+    tm = np.minimum(np.maximum(cmd.joint_torque, -max_tq), max_tq)
+    tol = 1e-6 * np.maximum(ub, -lb)
+    working = np.ones(len(f), dtype=bool)
+    working[failed] = False
+    sat = bool(np.any(working & ((f <= lb + tol) | (f >= ub - tol))) or np.any(np.abs(tm) >= max_tq * (1 - 1e-6)))
+    wrench = alloc.configuration_matrix @ f
+    return Allocation(thrust=f, joint_torque=tm, wrench=wrench, residual=cmd.tau[:6] - wrench, saturated=sat,
+                      status="solved", solver_status="controller", iterations=0, solve_time_s=0.0)
+
+
+def _solver_summary(ctrl, metrics) -> dict:
+    """Solver time per control update (ms): the MPC's OCP solves, or the feedback law plus
+    the allocation QP of every period."""
+    if ctrl is not None:
+        return ctrl.stats.summary()
+    metrics.flush()
+    if not metrics.ctrl_all:
+        t = np.array([np.nan])
+    else:
+        t = (np.concatenate(metrics.ctrl_all) + np.concatenate(metrics.alloc_all)) * 1e-3
+    return {"solver_step_ms_median": float(np.median(t)), "solver_step_ms_p95": float(np.percentile(t, 95)),
+            "solver_step_ms_max": float(np.max(t)), "failed_steps": 0, "solver_steps": int(len(t))}
 
 
 class _PlanReference:

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 ALLOCATION_SOLVERS = ("proxsuite", "osqp", "daqp", "qpsolvers")
-CONTROLLERS = ("fbl", "fbl_task")
+CONTROLLERS = ("fbl", "fbl_task", "mpc")
 
 
 @dataclass(frozen=True)
