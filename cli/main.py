@@ -165,7 +165,7 @@ def cmd_plan(args) -> int:
     finally:
         if tty:
             sys.stderr.write("\r\033[K")
-    write_plan(plan, args.out, problem.text)
+    write_plan(plan, args.out, problem)
     stats = {k: plan.stats[k] for k in PLAN_KEYS}
     stats["most_violated"] = plan.stats["most_violated"]
     stats["out"] = args.out

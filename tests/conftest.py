@@ -48,3 +48,31 @@ def assert_close(a, b, rel, what=""):
     scale = max(1.0, float(np.abs(b).max()))
     err = float(np.abs(a - b).max())
     assert err <= rel * scale, f"{what}: max error {err:.3e} > {rel:g} x {scale:.3g}"
+
+
+# ---- short result files shared by the Foxglove and report tests (written once per session)
+SHORT_RUN_S = 0.3  # s of closed loop: 30 logged steps at the default 100 Hz
+SHORT_PLAN_KNOTS = 10  # ipopt solves the default [plan] with 10 knots in a few seconds
+
+
+@pytest.fixture(scope="session")
+def short_run_file(tmp_path_factory):
+    """A short closed-loop run of the default problem (FBL), as an MCAP file."""
+    from uvms_opt.closed_loop import simulate
+
+    out = tmp_path_factory.mktemp("short_run") / "fbl.mcap"
+    simulate(uvms_opt.load_problem(), duration=SHORT_RUN_S, out=out)
+    return out
+
+
+@pytest.fixture(scope="session")
+def short_plan_file(tmp_path_factory):
+    """The default problem's [plan] with few knots (ipopt), as an MCAP plan file."""
+    from uvms_opt.plan_io import write_plan
+    from uvms_opt.planner import Planner
+
+    p = uvms_opt.load_problem()
+    plan = Planner(p, solver="ipopt", knots=SHORT_PLAN_KNOTS).solve()
+    out = tmp_path_factory.mktemp("short_plan") / "plan.mcap"
+    write_plan(plan, out, p)
+    return out

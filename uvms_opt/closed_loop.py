@@ -4,7 +4,8 @@
 linearisation controller (``[controller]``), the QP allocator (``[allocation]``) and the
 Ruckig reference (``[reference]``), and returns the summary.  Every control period:
 ``reference.step()``, ``controller.step(t, state, reference)``, ``allocator.allocate(...)``,
-``simulator.step(applied)``; messages are logged at the scenario's ``log_rate``.
+``simulator.step(applied)``; messages are logged at the scenario's ``log_rate``, together
+with the Foxglove 3D topics of :mod:`uvms_opt.foxglove`.
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ import numpy as np
 
 from .allocation import Allocator
 from .control import FeedbackLinearization
+from .foxglove import Scene, plan_scene, waypoint_scene
 from .log import RunLog, array_schema
 from .reference import WaypointReference
 from .scenario import CONTROLLERS
@@ -176,6 +178,9 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
     wall0 = time.perf_counter()
     try:
         chans = _channels(logctx, n, n_thr) if logctx else None
+        if logctx:
+            scene = Scene(logctx, problem)
+            scene.static(0.0, *(waypoint_scene(problem) if plan is None else plan_scene(plan)))
         joint_mode = settings.type == "fbl"
         next_failure = pending_failures[0].time if pending_failures else math.inf
         for k in range(steps):
@@ -202,6 +207,7 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
                 metrics.ee_max = max(metrics.ee_max, ee_err)
                 if chans:
                     _log_step(chans, t, state, r, cmd, a, ee_err, cmd.compute_time_s, t_alloc)
+                    scene.write(t, state.q, state.eta)
                 if progress:
                     progress(k / steps, t, time.perf_counter() - wall0)
             state = sim.step(applied)

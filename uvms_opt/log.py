@@ -509,17 +509,28 @@ class RunLog:
         schema_name : str
             E.g. ``"uvms.State"`` (Foxglove's 3D panel needs its own names such as
             ``"foxglove.FrameTransform"``).
-        json_schema : dict
-            JSON Schema of the messages, ``"type": "object"`` (see :func:`array_schema`).
+        json_schema : dict or bytes
+            JSON Schema of the messages, ``"type": "object"`` (see :func:`array_schema`); as
+            ``bytes`` (UTF-8 JSON text) it is stored verbatim as the MCAP schema data (e.g.
+            the official Foxglove schema files), otherwise compact JSON of the dict.
         """
         if self._writer is None:
             raise ValueError(f"{self.path}: channels are registered while the log is open")
         if not isinstance(topic, str) or not topic:
             raise ValueError(f"topic is a non-empty str, not {topic!r}")
+        if isinstance(json_schema, (bytes, bytearray)):
+            data = bytes(json_schema)
+            try:
+                json_schema = json.loads(data)
+            except ValueError:
+                raise ValueError(f"{topic}: the JSON schema is not valid JSON") from None
+        else:
+            data = None
         if not isinstance(json_schema, Mapping) or json_schema.get("type") != "object":
             raise ValueError(f"{topic}: the JSON schema of a message is an object schema "
                              "({\"type\": \"object\", ...})")
-        data = json.dumps(json_schema, separators=(",", ":"), allow_nan=False).encode()
+        if data is None:
+            data = json.dumps(json_schema, separators=(",", ":"), allow_nan=False).encode()
         if topic in self._channels:
             ch = self._channels[topic]
             if ch.schema_name == schema_name and ch.json_schema == json_schema:

@@ -190,17 +190,25 @@ class UVMSModel:
             out.append((R, p))
         return out
 
-    def link_poses(self, q):
-        """Rotation (link axes in body coordinates) and origin (body frame, m) of each DH frame
-        {1}..{N}, plus the base frame {0} first."""
-        B, (q,) = self._inputs(q)
+    def link_poses(self, q, eta=None):
+        """Rotation and origin of the manipulator base frame {0} and of each DH frame {1}..{N}
+        (N + 1 pairs ``(R, p)``, base first).
+
+        Without ``eta``: in the vehicle body frame (FRD), ``R`` the frame's axes in body
+        coordinates, ``p`` its origin from CO (m).  With ``eta`` (6: NED m, zyx Euler rad): in the
+        NED earth frame, ``R`` the frame's axes in NED, ``p`` its origin (NED, m).
+        """
+        B, (q, eta) = self._inputs(q, eta)
         poses = [(B.asmat(self.base_R), B.asvec(self.base_p))]
         Rc, pc = B.eye(3), B.zeros(3)
         for R, p in self._link_transforms(B, q):
             pc = pc + Rc @ p
             Rc = Rc @ R
             poses.append((Rc, pc))
-        return poses
+        if eta is None:
+            return poses
+        Re = sp.rpy_matrix(B, eta[3], eta[4], eta[5])
+        return [(Re @ R, eta[0:3] + Re @ p) for R, p in poses]
 
     def _external_wrench(self, B, R_earth_k, mass, com, buoy_mass, cob):
         """Weight at the centre of gravity plus buoyancy at the centre of buoyancy, as a wrench

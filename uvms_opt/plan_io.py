@@ -6,18 +6,21 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import UVMSError
+from .foxglove import Scene, plan_scene
 from .log import RunLog, array_schema, read_run
 
 STATS_KEYS = ("status", "converged", "solver", "iterations", "solve_time_s", "objective", "horizon_s",
               "max_constraint_violation", "final_end_effector_error_m")
 
 
-def write_plan(plan, path, problem_text: str) -> None:
-    """Write ``plan`` to ``path``: topics ``/plan/state`` (eta, q, nu, qdot at the knots),
-    ``/plan/effort`` (thrust, joint_torque, tau held from each knot), ``/plan/end_effector``
-    (NED position), and the solver statistics as the ``summary`` metadata."""
+def write_plan(plan, path, problem) -> None:
+    """Write ``plan`` of ``problem`` (:class:`~uvms_opt.problem.Problem`, whose text the file
+    keeps) to ``path``: topics ``/plan/state`` (eta, q, nu, qdot at the knots), ``/plan/effort``
+    (thrust, joint_torque, tau held from each knot), ``/plan/end_effector`` (NED position), the
+    Foxglove 3D topics of :mod:`uvms_opt.foxglove` (frame tree at each knot, robot, planned
+    paths and goals), and the solver statistics as the ``summary`` metadata."""
     n, n_thr = plan.q.shape[1], plan.thrust.shape[1]
-    with RunLog(path, problem_text=problem_text, kind="plan") as log:
+    with RunLog(path, problem_text=problem.text, kind="plan") as log:
         st = log.channel("/plan/state", "uvms.PlanState", array_schema(
             {"eta": 6, "q": n, "nu": 6, "qdot": n}, "Planned state at a knot",
             {"eta": "NED m, zyx Euler rad", "q": "rad", "nu": "body FRD m/s, rad/s", "qdot": "rad/s"}))
@@ -26,9 +29,12 @@ def write_plan(plan, path, problem_text: str) -> None:
             {"thrust": "N per thruster", "joint_torque": "N m", "tau": "body wrench [N, N m] then joint torques"}))
         ee = log.channel("/plan/end_effector", "uvms.PlanEndEffector", array_schema(
             {"position": 3}, "Planned end-effector position", {"position": "NED m"}))
+        scene = Scene(log, problem)
+        scene.static(float(plan.t[0]), *plan_scene(plan, problem.plan))
         for k, t in enumerate(plan.t):
             st.write(float(t), {"eta": plan.eta[k], "q": plan.q[k], "nu": plan.zeta[k, :6], "qdot": plan.zeta[k, 6:]})
             ee.write(float(t), {"position": plan.end_effector[k]})
+            scene.write(float(t), plan.q[k], plan.eta[k])
             if k < len(plan.thrust):
                 ef.write(float(t), {"thrust": plan.thrust[k], "joint_torque": plan.joint_torque[k], "tau": plan.tau[k]})
         log.set_summary({**{k: plan.stats.get(k) for k in STATS_KEYS},

@@ -25,6 +25,9 @@ DEFAULT_TASK_ORDER = ("x", "y", "z", "wz", "wy", "wx")
 # Axial drag of a blunt-ended cylinder, Hoerner (1965) "Fluid-Dynamic Drag", Fig. 3-33.
 DEFAULT_AXIAL_DRAG_COEFFICIENT = 0.82
 MAX_LINKS = 8
+# Display box of the vehicle (length x width x height, m) when [vehicle] box is omitted: the
+# BlueROV2 Heavy's outer dimensions, 457 x 575 x 254 mm (Blue Robotics' BlueROV2 Heavy spec).
+VEHICLE_BOX_DEFAULT = np.array([0.457, 0.575, 0.254])
 
 _REQUIRED = object()
 
@@ -53,6 +56,9 @@ class Vehicle:
     added_mass: np.ndarray  #: (6, 6) positive-magnitude added mass about CO (kg, kg m, kg m^2)
     linear_damping: np.ndarray  #: (6, 6) N s/m, N m s/rad
     quadratic_damping: np.ndarray  #: (6,) D = diag(Dq |nu_r|), N s^2/m^2, N m s^2/rad^2
+    #: (3,) display size [length x, width y, height z] of the box drawn for the vehicle in
+    #: Foxglove's 3D view, m, centred on CO, body axes; no effect on the dynamics
+    box: np.ndarray = field(default_factory=lambda: VEHICLE_BOX_DEFAULT.copy())
 
 
 @dataclass(frozen=True)
@@ -429,7 +435,10 @@ def _vehicle(t: _Table) -> Vehicle:
         added_mass=_six(t, "added_mass"),
         linear_damping=_six(t, "linear_damping"),
         quadratic_damping=np.diag(_six(t, "quadratic_damping", diagonal_only=True)).copy(),
+        box=t.array("box", (3,), VEHICLE_BOX_DEFAULT),
     )
+    if not np.all(v.box > 0):
+        t.fail("box", f"every side must be > 0, got {_fmt(v.box)}")
     t.finish()
     return v
 

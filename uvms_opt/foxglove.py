@@ -1,0 +1,264 @@
+"""Foxglove's 3D view of a result file: the frame tree and the scene, as Foxglove messages.
+
+Every plan and simulation file carries, beside its plain JSON topics:
+
+* ``/tf`` -- ``foxglove.FrameTransforms``, one message per log step (per knot in a plan) holding
+  the whole frame tree, so that any message alone places every frame:
+
+  ``world -> ned -> vehicle -> arm_base -> link_1 -> ... -> link_N -> end_effector``
+
+  ``world`` is the z-up root Foxglove's 3D view expects; ``ned`` is the NED earth frame, turned
+  by pi about x from ``world`` (x north, y east, z down); ``vehicle`` the FRD body frame at CO
+  (pose ``eta``); ``arm_base`` the manipulator base, DH frame {0}; ``link_k`` DH frame {k}, to
+  which link k is attached; ``end_effector`` the tool frame.
+* ``/scene/robot`` -- ``foxglove.SceneUpdate``, once at the start: the vehicle's display box
+  (``[vehicle] box``, frame ``vehicle``), each link's hydrodynamic cylinder (frame ``link_k``)
+  and a small sphere at the tool point, all frame-locked, so they move with the frame tree.
+* ``/scene/path`` -- ``foxglove.SceneUpdate``, once at the start, in frame ``ned``: the
+  reference path of the vehicle's CO (a line strip), the end effector's planned path when there
+  is one, and the goal points (spheres).
+
+The schemas are Foxglove's official JSON schemas, shipped verbatim in ``foxglove_schemas/``
+(see the README there for their origin and licence) and registered verbatim as the MCAP schema
+data.  Timestamps ``{sec, nsec}`` equal the message's log time (simulation or plan time).
+"""
+from __future__ import annotations
+
+from importlib import resources
+
+import numpy as np
+
+from . import spatial as sp
+from .backend import NUMPY
+
+WORLD, NED, VEHICLE, ARM_BASE, END_EFFECTOR = "world", "ned", "vehicle", "arm_base", "end_effector"
+
+#: Foxglove schema name -> the shipped JSON schema file.
+SCHEMA_FILES = {"foxglove.FrameTransforms": "FrameTransforms.json", "foxglove.SceneUpdate": "SceneUpdate.json"}
+#: Topic -> Foxglove schema name.
+TOPICS = {"/tf": "foxglove.FrameTransforms", "/scene/robot": "foxglove.SceneUpdate",
+          "/scene/path": "foxglove.SceneUpdate"}
+
+_R_WORLD_NED = np.diag([1.0, -1.0, -1.0])  # NED axes in the z-up world frame: pi about x
+_IDENTITY_Q = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+_LINE_STRIP = 0  # foxglove.LineType
+_VEHICLE_COLOR = {"r": 0.95, "g": 0.75, "b": 0.1, "a": 0.6}
+_LINK_COLOR = {"r": 0.6, "g": 0.6, "b": 0.65, "a": 0.9}
+_TOOL_COLOR = {"r": 0.9, "g": 0.2, "b": 0.2, "a": 1.0}
+_PATH_COLOR = {"r": 0.1, "g": 0.8, "b": 0.3, "a": 1.0}
+_EE_PATH_COLOR = {"r": 0.2, "g": 0.5, "b": 1.0, "a": 1.0}
+_GOAL_COLOR = {"r": 1.0, "g": 0.1, "b": 0.1, "a": 0.8}
+_PATH_THICKNESS = 0.01  # m
+_GOAL_DIAMETER = 0.06  # m
+_TOOL_DIAMETER = 0.03  # m
+
+
+def schema_bytes(name: str) -> bytes:
+    """The official JSON schema of Foxglove message ``name`` (e.g. ``"foxglove.SceneUpdate"``),
+    byte for byte as shipped."""
+    try:
+        file = SCHEMA_FILES[name]
+    except KeyError:
+        raise KeyError(f"no shipped Foxglove schema {name!r} (shipped: {sorted(SCHEMA_FILES)})") from None
+    return resources.files("uvms_opt").joinpath("foxglove_schemas", file).read_bytes()
+
+
+def quaternion(R) -> dict:
+    """Unit quaternion ``{x, y, z, w}`` (w >= 0) of a rotation matrix ``R`` (3x3, orthonormal).
+
+    Shepperd's method: the largest of the four squared components is taken from the trace
+    or a diagonal element, so the division is well conditioned for every rotation.
+    """
+    R = np.asarray(R, float)
+    t = R[0, 0] + R[1, 1] + R[2, 2]
+    d = (t, R[0, 0], R[1, 1], R[2, 2])
+    i = int(np.argmax(d))
+    if i == 0:
+        s = 2.0 * np.sqrt(1.0 + t)
+        w, x, y, z = s / 4, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s
+    elif i == 1:
+        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        w, x, y, z = (R[2, 1] - R[1, 2]) / s, s / 4, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s
+    elif i == 2:
+        s = 2.0 * np.sqrt(1.0 - R[0, 0] + R[1, 1] - R[2, 2])
+        w, x, y, z = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, s / 4, (R[1, 2] + R[2, 1]) / s
+    else:
+        s = 2.0 * np.sqrt(1.0 - R[0, 0] - R[1, 1] + R[2, 2])
+        w, x, y, z = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, s / 4
+    if w < 0:
+        w, x, y, z = -w, -x, -y, -z
+    return {"x": float(x), "y": float(y), "z": float(z), "w": float(w)}
+
+
+def link_frames(n_joints: int) -> list[str]:
+    """Names of the DH frames {1}..{N}: ``link_1`` ... ``link_N``."""
+    return [f"link_{k}" for k in range(1, n_joints + 1)]
+
+
+def frame_transforms(model, q, eta) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
+    """The frame tree at one state, root first.
+
+    Parameters
+    ----------
+    model : UVMSModel
+    q : array (N,)
+        Joint angles, rad.
+    eta : array (6,)
+        Vehicle pose: NED position (m) and zyx Euler angles (rad).
+
+    Returns
+    -------
+    list of (parent, child, R, p)
+        ``R`` (3x3) the child's axes in the parent frame (maps child to parent coordinates),
+        ``p`` (3,) the child's origin in the parent frame, m.  Order: ``world -> ned``,
+        ``ned -> vehicle``, ``vehicle -> arm_base``, ``arm_base -> link_1``, ...,
+        ``link_N -> end_effector``.
+    """
+    q, eta = np.asarray(q, float), np.asarray(eta, float)
+    out = [(WORLD, NED, _R_WORLD_NED, np.zeros(3)),
+           (NED, VEHICLE, sp.rpy_matrix(NUMPY, eta[3], eta[4], eta[5]), eta[0:3])]
+    poses = model.link_poses(q)  # body frame: base {0}, then {1}..{N}
+    names = [ARM_BASE] + link_frames(model.n_joints)
+    out.append((VEHICLE, ARM_BASE, poses[0][0], poses[0][1]))
+    for k in range(1, len(poses)):
+        (Rp, pp), (Rc, pc) = poses[k - 1], poses[k]
+        out.append((names[k - 1], names[k], Rp.T @ Rc, Rp.T @ (pc - pp)))
+    out.append((names[-1], END_EFFECTOR, model.ee_R, model.ee_p))
+    return out
+
+
+def stamp(t: float) -> dict:
+    """``{sec, nsec}`` of a time t >= 0 (s), rounded to the ns as the log time is."""
+    ns = round(t * 1e9)
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def _vec(p) -> dict:
+    return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
+
+
+def _pose(p, orientation=None) -> dict:
+    return {"position": _vec(p), "orientation": dict(orientation or _IDENTITY_Q)}
+
+
+def _entity(ts: dict, frame_id: str, entity_id: str, *, frame_locked: bool, **primitives) -> dict:
+    e = {"timestamp": ts, "frame_id": frame_id, "id": entity_id, "lifetime": {"sec": 0, "nsec": 0},
+         "frame_locked": frame_locked, "metadata": []}
+    for kind in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models"):
+        e[kind] = primitives.pop(kind, [])
+    if primitives:
+        raise TypeError(f"unknown primitive kinds {sorted(primitives)}")
+    return e
+
+
+def _line(points, color) -> dict:
+    return {"type": _LINE_STRIP, "pose": _pose(np.zeros(3)), "thickness": _PATH_THICKNESS,
+            "scale_invariant": False, "points": [_vec(p) for p in np.asarray(points, float)],
+            "color": color, "colors": [], "indices": []}
+
+
+def _sphere(p, diameter, color) -> dict:
+    return {"pose": _pose(p), "size": _vec((diameter, diameter, diameter)), "color": color}
+
+
+def robot_entities(problem, ts: dict) -> list[dict]:
+    """Scene entities of the vehicle box and the link cylinders, frame-locked to their frames.
+
+    A link's cylinder (``[[manipulator.links]] cylinder``: radius, length, axis and centre in
+    the link frame {k}) becomes a ``CylinderPrimitive`` centred at ``center`` whose z axis (the
+    primitive's axis) is ``axis``, bounding box ``2r x 2r x L``.
+    """
+    man = problem.manipulator
+    ents = [_entity(ts, VEHICLE, "vehicle", frame_locked=True,
+                    cubes=[{"pose": _pose(np.zeros(3)), "size": _vec(problem.vehicle.box),
+                            "color": _VEHICLE_COLOR}])]
+    for name, link in zip(link_frames(len(man.links)), man.links):
+        c = link.cylinder
+        R = sp.rotation_from_axis(c.axis)[:, [1, 2, 0]]  # columns n1, n2, axis: z along the axis
+        ents.append(_entity(ts, name, name, frame_locked=True, cylinders=[{
+            "pose": _pose(c.center, quaternion(R)), "size": _vec((2 * c.radius, 2 * c.radius, c.length)),
+            "bottom_scale": 1.0, "top_scale": 1.0, "color": _LINK_COLOR}]))
+    ents.append(_entity(ts, END_EFFECTOR, "end_effector", frame_locked=True,
+                        spheres=[_sphere(np.zeros(3), _TOOL_DIAMETER, _TOOL_COLOR)]))
+    return ents
+
+
+class Scene:
+    """Writer of the Foxglove topics of one result file (see the module docstring).
+
+    Parameters
+    ----------
+    log : RunLog
+        The open result file.
+    problem : Problem
+        Its model places the frames; its geometry (vehicle box, link cylinders) is drawn.
+
+    Examples
+    --------
+    >>> scene = Scene(log, problem)                                       # doctest: +SKIP
+    >>> scene.static(0.0, vehicle_path=waypoints_ned, goals=[waypoints_ned[-1]])
+    >>> scene.write(t, q, eta)   # every log step
+    """
+
+    def __init__(self, log, problem):
+        self.problem, self.model = problem, problem.model
+        self._ch = {topic: log.channel(topic, name, schema_bytes(name)) for topic, name in TOPICS.items()}
+
+    def static(self, t: float, vehicle_path, end_effector_path=None, goals=()) -> None:
+        """Write the robot's geometry and the paths, once (at the start, time ``t`` s).
+
+        Parameters
+        ----------
+        vehicle_path : array (k, 3)
+            Reference path of the vehicle's CO, NED m (a line strip; k >= 2 to be drawn).
+        end_effector_path : array (m, 3), optional
+            Planned end-effector path, NED m.
+        goals : sequence of (3,) arrays
+            Goal points, NED m (spheres).
+        """
+        ts = stamp(t)
+        self._ch["/scene/robot"].write(t, {"deletions": [], "entities": robot_entities(self.problem, ts)})
+        ents = [_entity(ts, NED, "vehicle_path", frame_locked=False, lines=[_line(vehicle_path, _PATH_COLOR)])]
+        if end_effector_path is not None:
+            ents.append(_entity(ts, NED, "end_effector_path", frame_locked=False,
+                                lines=[_line(end_effector_path, _EE_PATH_COLOR)]))
+        ents.append(_entity(ts, NED, "goals", frame_locked=False,
+                            spheres=[_sphere(g, _GOAL_DIAMETER, _GOAL_COLOR) for g in goals]))
+        self._ch["/scene/path"].write(t, {"deletions": [], "entities": ents})
+
+    def write(self, t: float, q, eta) -> None:
+        """Write the frame tree at time ``t`` (s) for joint angles ``q`` (N, rad) and vehicle
+        pose ``eta`` (6: NED m, zyx Euler rad)."""
+        ts = stamp(t)
+        self._ch["/tf"].write(t, {"transforms": [
+            {"timestamp": ts, "parent_frame_id": parent, "child_frame_id": child, "translation": _vec(p),
+             "rotation": quaternion(R)} for parent, child, R, p in frame_transforms(self.model, q, eta)]})
+
+
+def waypoint_scene(problem):
+    """``(vehicle_path, end_effector_path, goals)`` of a waypoint run: the polyline from the
+    initial position through the scenario's waypoint positions (NED m; Ruckig's reference
+    passes through these points, between them it need not follow the straight segments), no
+    end-effector path, and each waypoint's end-effector position as a goal (NED m)."""
+    sc, model = problem.scenario, problem.model
+    path = np.array([sc.initial_eta[:3]] + [w.eta[:3] for w in sc.waypoints], float)
+    goals = [np.asarray(model.end_effector_pose(w.q, w.eta)[0], float) for w in sc.waypoints]
+    return path, None, goals
+
+
+def plan_scene(plan, settings=None):
+    """``(vehicle_path, end_effector_path, goals)`` of a plan: the knots' CO and end-effector
+    positions (NED m); the goals of ``settings`` (:class:`PlanSettings`: ``goal_eta`` position,
+    ``goal_end_effector``) if given, else the path's end points."""
+    goals = []
+    if settings is not None:
+        goals = [np.asarray(g, float)[:3] for g in (settings.goal_eta, settings.goal_end_effector)
+                 if g is not None]
+    if not goals:
+        goals = [plan.eta[-1, :3], plan.end_effector[-1]]
+    return plan.eta[:, :3], plan.end_effector, goals
+
+
+__all__ = ["Scene", "frame_transforms", "quaternion", "robot_entities", "schema_bytes", "stamp",
+           "link_frames", "waypoint_scene", "plan_scene", "SCHEMA_FILES", "TOPICS",
+           "WORLD", "NED", "VEHICLE", "ARM_BASE", "END_EFFECTOR"]
