@@ -24,6 +24,7 @@ data.  Timestamps ``{sec, nsec}`` equal the message's log time (simulation or pl
 """
 from __future__ import annotations
 
+import math
 from importlib import resources
 
 import numpy as np
@@ -69,25 +70,24 @@ def quaternion(R) -> dict:
     Shepperd's method: the largest of the four squared components is taken from the trace
     or a diagonal element, so the division is well conditioned for every rotation.
     """
-    R = np.asarray(R, float)
-    t = R[0, 0] + R[1, 1] + R[2, 2]
-    d = (t, R[0, 0], R[1, 1], R[2, 2])
-    i = int(np.argmax(d))
-    if i == 0:
-        s = 2.0 * np.sqrt(1.0 + t)
-        w, x, y, z = s / 4, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s
-    elif i == 1:
-        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        w, x, y, z = (R[2, 1] - R[1, 2]) / s, s / 4, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s
-    elif i == 2:
-        s = 2.0 * np.sqrt(1.0 - R[0, 0] + R[1, 1] - R[2, 2])
-        w, x, y, z = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, s / 4, (R[1, 2] + R[2, 1]) / s
+    (a, b, c), (d, e, f), (g, h, i) = np.asarray(R, float).tolist()  # plain floats: cheaper than numpy scalars
+    t = a + e + i
+    k = max(range(4), key=(t, a, e, i).__getitem__)
+    if k == 0:
+        s = 2.0 * math.sqrt(1.0 + t)
+        w, x, y, z = s / 4, (h - f) / s, (c - g) / s, (d - b) / s
+    elif k == 1:
+        s = 2.0 * math.sqrt(1.0 + a - e - i)
+        w, x, y, z = (h - f) / s, s / 4, (b + d) / s, (c + g) / s
+    elif k == 2:
+        s = 2.0 * math.sqrt(1.0 - a + e - i)
+        w, x, y, z = (c - g) / s, (b + d) / s, s / 4, (f + h) / s
     else:
-        s = 2.0 * np.sqrt(1.0 - R[0, 0] - R[1, 1] + R[2, 2])
-        w, x, y, z = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, s / 4
+        s = 2.0 * math.sqrt(1.0 - a - e + i)
+        w, x, y, z = (d - b) / s, (c + g) / s, (f + h) / s, s / 4
     if w < 0:
         w, x, y, z = -w, -x, -y, -z
-    return {"x": float(x), "y": float(y), "z": float(z), "w": float(w)}
+    return {"x": x, "y": y, "z": z, "w": w}
 
 
 def link_frames(n_joints: int) -> list[str]:
@@ -134,7 +134,8 @@ def stamp(t: float) -> dict:
 
 
 def _vec(p) -> dict:
-    return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
+    x, y, z = np.asarray(p, float).tolist()
+    return {"x": x, "y": y, "z": z}
 
 
 def _pose(p, orientation=None) -> dict:
