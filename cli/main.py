@@ -183,6 +183,55 @@ def cmd_plan(args) -> int:
     return 0
 
 
+def cmd_report(args) -> int:
+    from uvms_opt.report import report
+
+    for path in report(args.files, args.out):
+        print(path)
+    return 0
+
+
+def cmd_run(args) -> int:
+    from uvms_opt import load_problem
+    from uvms_opt.main_job import run
+
+    problem = load_problem(args.problem)
+    tty = sys.stderr.isatty()
+
+    def progress(stage, fraction):
+        if tty:
+            sys.stderr.write(f"\r\033[Krun: {stage} {100 * fraction:3.0f}%")
+            sys.stderr.flush()
+    try:
+        job = run(problem, args.out, controllers=args.controllers, progress=progress, knots=args.knots,
+                  solver=args.solver)
+    finally:
+        if tty:
+            sys.stderr.write("\r\033[K")
+    print(f"plan of {problem.name}: {job.plan_stats['status']} ({job.plan_stats['solve_time_s']:.2f} s) "
+          f"-> {job.plan_file}")
+    for c, f in job.run_files.items():
+        print(f"run {c} -> {f}")
+    print(f"report -> {job.report_dir}")
+    print()
+    print(job.comparison(), end="")
+    return 0
+
+
+def _add_report_and_run(sub) -> None:
+    r = sub.add_parser("report", help="PNG figures and summary.md of result files (runs, plans), overlaid")
+    r.add_argument("files", nargs="+", help="MCAP result files (runs or plans)")
+    r.add_argument("--out", default="report", help="report folder, replaced as a whole (default: report)")
+    r.set_defaults(func=cmd_report)
+    j = sub.add_parser("run", help="the main job: plan the problem's [plan], track it with each controller, report")
+    j.add_argument("problem", nargs="?", default=None, help="problem (default: the shipped default)")
+    j.add_argument("--out", default="results", help="output folder (default: results)")
+    j.add_argument("--controllers", nargs="+", default=["fbl"], help="controllers tracking the plan (default: fbl)")
+    j.add_argument("--knots", type=int, default=None, help="shooting intervals (default: the problem's)")
+    j.add_argument("--solver", choices=("fatrop", "ipopt"), default=None, help="NLP solver (default: the problem's)")
+    j.set_defaults(func=cmd_run)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uvms-opt", description="Underwater vehicle-manipulator systems: "
                                 "model, plan, control, simulate.")
@@ -214,6 +263,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", default="plan.mcap", help="MCAP plan file (default: plan.mcap)")
     pl.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
     pl.set_defaults(func=cmd_plan)
+    _add_report_and_run(sub)
     return p
 
 
