@@ -289,3 +289,23 @@ def test_vehicle_box_is_validated(box, reason):
     with pytest.raises(ProblemError, match=reason) as e:
         variant("single_cylinder", lambda raw: raw["vehicle"].__setitem__("box", box))
     assert "vehicle.box" in str(e.value)
+
+
+def test_fast_tf_text_is_the_encoders_message(tmp_path):
+    """Scene.write formats /tf from a template; it must read back as tf_message's dict, and a
+    non-finite state falls back to the encoder."""
+    from uvms_opt.log import RunLog
+
+    p = uvms_opt.load_problem()
+    rng = np.random.default_rng(11)
+    states = [random_state(rng, p.n_joints)[:2] for _ in range(5)]
+    states.append((np.full(p.n_joints, np.nan), np.zeros(6)))
+    out = tmp_path / "tf.mcap"
+    with RunLog(out, problem_text=p.text) as log:
+        scene = fx.Scene(log, p)
+        for k, (q, eta) in enumerate(states):
+            scene.write(0.25 * k, q, eta)
+    msgs = [msg for *_, msg in _mcap_messages(out, ["/tf"])]
+    for k, ((q, eta), msg) in enumerate(zip(states[:-1], msgs)):
+        assert msg == json.loads(json.dumps(fx.tf_message(p.model, 0.25 * k, q, eta)))
+    assert msgs[-1]["transforms"][3]["rotation"]["w"] is None  # NaN joint: written as null

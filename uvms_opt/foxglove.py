@@ -24,6 +24,7 @@ data.  Timestamps ``{sec, nsec}`` equal the message's log time (simulation or pl
 """
 from __future__ import annotations
 
+import json
 import math
 from importlib import resources
 
@@ -204,6 +205,7 @@ class Scene:
     def __init__(self, log, problem):
         self.problem, self.model = problem, problem.model
         self._ch = {topic: log.channel(topic, name, schema_bytes(name)) for topic, name in TOPICS.items()}
+        self._tf_format = self._template(self.model)
 
     def static(self, t: float, vehicle_path, end_effector_path=None, goals=()) -> None:
         """Write the robot's geometry and the paths, once (at the start, time ``t`` s).
@@ -229,11 +231,43 @@ class Scene:
 
     def write(self, t: float, q, eta) -> None:
         """Write the frame tree at time ``t`` (s) for joint angles ``q`` (N, rad) and vehicle
-        pose ``eta`` (6: NED m, zyx Euler rad)."""
+        pose ``eta`` (6: NED m, zyx Euler rad): the message of :func:`tf_message`.
+
+        The tree's layout never changes, so the JSON text is one ``%`` formatting of a
+        template (17 significant digits, as the log's encoder writes numbers); a state with
+        NaN or infinities takes the encoder's path (which writes them as null).
+        """
+        if not (np.isfinite(q).all() and np.isfinite(eta).all()):
+            self._ch["/tf"].write(t, tf_message(self.model, t, q, eta))
+            return
         ts = stamp(t)
-        self._ch["/tf"].write(t, {"transforms": [
-            {"timestamp": ts, "parent_frame_id": parent, "child_frame_id": child, "translation": _vec(p),
-             "rotation": quaternion(R)} for parent, child, R, p in frame_transforms(self.model, q, eta)]})
+        sec, nsec = ts["sec"], ts["nsec"]
+        vals = []
+        for _, _, R, p in frame_transforms(self.model, q, eta):
+            r = quaternion(R)
+            vals += (sec, nsec, *np.asarray(p, float).tolist(), r["x"], r["y"], r["z"], r["w"])
+        self._ch["/tf"].write_encoded(t, (self._tf_format % tuple(vals)).encode())
+
+    @staticmethod
+    def _template(model) -> str:
+        """``%`` template of the ``/tf`` message: per transform sec, nsec, translation x y z,
+        rotation x y z w."""
+        parts = []
+        for parent, child, _, _ in frame_transforms(model, np.zeros(model.n_joints), np.zeros(6)):
+            parts.append('{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":' + json.dumps(parent)
+                         + ',"child_frame_id":' + json.dumps(child)
+                         + ',"translation":{"x":%.17g,"y":%.17g,"z":%.17g}'
+                         + ',"rotation":{"x":%.17g,"y":%.17g,"z":%.17g,"w":%.17g}}')
+        return '{"transforms":[' + ",".join(parts) + "]}"
+
+
+def tf_message(model, t: float, q, eta) -> dict:
+    """The ``/tf`` message (``foxglove.FrameTransforms``) at time ``t`` (s) of the state
+    ``q`` (N, rad), ``eta`` (6: NED m, zyx Euler rad): :func:`frame_transforms`, stamped."""
+    ts = stamp(t)
+    return {"transforms": [{"timestamp": ts, "parent_frame_id": parent, "child_frame_id": child,
+                            "translation": _vec(p), "rotation": quaternion(R)}
+                           for parent, child, R, p in frame_transforms(model, q, eta)]}
 
 
 def waypoint_scene(problem):
@@ -260,6 +294,6 @@ def plan_scene(plan, settings=None):
     return plan.eta[:, :3], plan.end_effector, goals
 
 
-__all__ = ["Scene", "frame_transforms", "quaternion", "robot_entities", "schema_bytes", "stamp",
+__all__ = ["Scene", "frame_transforms", "tf_message", "quaternion", "robot_entities", "schema_bytes", "stamp",
            "link_frames", "waypoint_scene", "plan_scene", "SCHEMA_FILES", "TOPICS",
            "WORLD", "NED", "VEHICLE", "ARM_BASE", "END_EFFECTOR"]

@@ -286,13 +286,18 @@ class Channel:
         A signal (Ctrl-C, SIGTERM) arriving during the write is held until the message is
         complete, then raised, so that a message is never half-written.
         """
+        self.write_encoded(t, self._encoder.encode(message))
+
+    def write_encoded(self, t: float, data: bytes) -> None:
+        """Write one message already encoded as JSON bytes (UTF-8), as :meth:`write` would
+        have encoded it; for writers with a fixed message layout that format it faster
+        themselves.  ``data`` is not checked."""
         try:
             ns = round(t * 1e9)
         except (TypeError, ValueError, OverflowError):
             raise ValueError(f"{self.topic}: time t is a finite number of seconds, not {t!r}") from None
         if not 0 <= ns <= _MAX_NS:
             raise ValueError(f"{self.topic}: time t = {t!r} s is outside [0, {_MAX_NS / 1e9:.3g}] s")
-        data = self._encoder.encode(message)
         log = self._log
         writer = log._writer
         if writer is None:

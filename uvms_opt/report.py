@@ -361,18 +361,24 @@ def report(files, out_dir) -> list[Path]:
         tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".partial", dir=parent))
     except OSError as e:
         raise ReportError(f"{out_dir}: cannot create the report folder ({e.strerror or e})") from None
+    old = None
     try:
         names = _write(results, tmp)
-        old = None
-        if out_dir.exists():
+        if out_dir.exists():  # set the old report aside, so that a failed rename can restore it
             old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".old", dir=parent))
             os.replace(out_dir, old / "report")
         os.replace(tmp, out_dir)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
+    except BaseException as e:
         shutil.rmtree(tmp, ignore_errors=True)
+        if old is not None:
+            if (old / "report").exists() and not out_dir.exists():
+                os.replace(old / "report", out_dir)
+            shutil.rmtree(old, ignore_errors=True)
+        if isinstance(e, OSError):
+            raise ReportError(f"{out_dir}: cannot write the report ({e.strerror or e})") from e
         raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
     return [out_dir / n for n in names]
 
 
