@@ -195,3 +195,14 @@ def test_run_checks_its_input_before_anything_runs(tmp_path):
     with pytest.raises(UVMSError, match=r"no \[plan\]"):
         run(no_plan, tmp_path / "b")
     assert not (tmp_path / "b").exists()
+
+
+def test_a_plans_held_efforts_reach_the_horizon(short_plan_file):
+    from uvms_opt.plan_io import load_plan
+    from uvms_opt.report import load_result
+
+    plan, r = load_plan(short_plan_file), load_result(short_plan_file)
+    assert r.t_effort[-1] == plan.t[-1] and len(r.t_effort) == len(plan.t)
+    np.testing.assert_array_equal(r.thrust[:-1], plan.thrust)
+    np.testing.assert_array_equal(r.thrust[-1], plan.thrust[-1])
+    np.testing.assert_array_equal(r.joint_torque[:-1], plan.joint_torque)

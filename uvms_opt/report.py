@@ -73,7 +73,8 @@ class Result:
     t_effort : (j,) s
     thrust : (j, n_thr) N
     joint_torque : (j, N) N m
-        Allocated (run) or planned (plan, held over each interval) efforts.
+        Allocated (run) or planned efforts (plan: held over each interval, the last one
+        repeated at the horizon for step plots).
     errors : dict of str to (k,) arrays, or None
         Tracking error norms of a run: ``position`` m, ``attitude`` rad, ``joints`` (rad, or the
         task errors of ``fbl_task``), ``end_effector`` m.
@@ -140,8 +141,12 @@ def load_result(path) -> Result:
         st, ef, ee = run.topic("/plan/state"), run.topic("/plan/effort"), run.topic("/plan/end_effector")
     except KeyError as e:
         raise ReportError(f"{path}: a {kind} file without the topic it needs ({e.args[0]})") from None
+    # a plan's efforts are held over each interval: repeat the last one at the horizon, so
+    # that the step plots draw the final interval too
+    t_ef = np.append(ef.t, st.t[-1]) if len(ef) else ef.t
+    held = [np.vstack([x, x[-1:]]) if len(ef) else x for x in (ef["thrust"], ef["joint_torque"])]
     return Result(path, kind, f"plan ({path.name})", run.summary, problem, st.t, st["eta"], None, st["q"], None,
-                  ee["position"], None, ef.t, ef["thrust"], ef["joint_torque"], None, None)
+                  ee["position"], None, t_ef, *held, None, None)
 
 
 def _ee_positions(model, q, eta) -> np.ndarray:
