@@ -195,6 +195,10 @@ def cmd_run(args) -> int:
     from uvms_opt import load_problem
     from uvms_opt.main_job import run
 
+    from uvms_opt.errors import UVMSError
+
+    if args.knots is not None and args.knots < 2:
+        raise UVMSError(f"--knots: need at least 2, got {args.knots}")
     problem = load_problem(args.problem)
     tty = sys.stderr.isatty()
 

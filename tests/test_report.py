@@ -206,3 +206,11 @@ def test_a_plans_held_efforts_reach_the_horizon(short_plan_file):
     np.testing.assert_array_equal(r.thrust[:-1], plan.thrust)
     np.testing.assert_array_equal(r.thrust[-1], plan.thrust[-1])
     np.testing.assert_array_equal(r.joint_torque[:-1], plan.joint_torque)
+
+
+@pytest.mark.parametrize("args", [["--knots", "1"], ["single_cylinder"], ["--controllers", "fbl", "pid"]])
+def test_run_command_bad_input_is_exit_2_and_writes_nothing(args, tmp_path):
+    r = uvms("run", *args, "--out", tmp_path / "job")
+    assert r.returncode == 2, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "job").exists()
