@@ -286,13 +286,18 @@ class Channel:
         A signal (Ctrl-C, SIGTERM) arriving during the write is held until the message is
         complete, then raised, so that a message is never half-written.
         """
+        self.write_encoded(t, self._encoder.encode(message))
+
+    def write_encoded(self, t: float, data: bytes) -> None:
+        """Write one message already encoded as JSON bytes (UTF-8), as :meth:`write` would
+        have encoded it; for writers with a fixed message layout that format it faster
+        themselves.  ``data`` is not checked."""
         try:
             ns = round(t * 1e9)
         except (TypeError, ValueError, OverflowError):
             raise ValueError(f"{self.topic}: time t is a finite number of seconds, not {t!r}") from None
         if not 0 <= ns <= _MAX_NS:
             raise ValueError(f"{self.topic}: time t = {t!r} s is outside [0, {_MAX_NS / 1e9:.3g}] s")
-        data = self._encoder.encode(message)
         log = self._log
         writer = log._writer
         if writer is None:
@@ -509,17 +514,28 @@ class RunLog:
         schema_name : str
             E.g. ``"uvms.State"`` (Foxglove's 3D panel needs its own names such as
             ``"foxglove.FrameTransform"``).
-        json_schema : dict
-            JSON Schema of the messages, ``"type": "object"`` (see :func:`array_schema`).
+        json_schema : dict or bytes
+            JSON Schema of the messages, ``"type": "object"`` (see :func:`array_schema`); as
+            ``bytes`` (UTF-8 JSON text) it is stored verbatim as the MCAP schema data (e.g.
+            the official Foxglove schema files), otherwise compact JSON of the dict.
         """
         if self._writer is None:
             raise ValueError(f"{self.path}: channels are registered while the log is open")
         if not isinstance(topic, str) or not topic:
             raise ValueError(f"topic is a non-empty str, not {topic!r}")
+        if isinstance(json_schema, (bytes, bytearray)):
+            data = bytes(json_schema)
+            try:
+                json_schema = json.loads(data)
+            except ValueError:
+                raise ValueError(f"{topic}: the JSON schema is not valid JSON") from None
+        else:
+            data = None
         if not isinstance(json_schema, Mapping) or json_schema.get("type") != "object":
             raise ValueError(f"{topic}: the JSON schema of a message is an object schema "
                              "({\"type\": \"object\", ...})")
-        data = json.dumps(json_schema, separators=(",", ":"), allow_nan=False).encode()
+        if data is None:
+            data = json.dumps(json_schema, separators=(",", ":"), allow_nan=False).encode()
         if topic in self._channels:
             ch = self._channels[topic]
             if ch.schema_name == schema_name and ch.json_schema == json_schema:
