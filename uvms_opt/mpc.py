@@ -360,34 +360,67 @@ class MPCController:
 
     def _sqp_step(self, X, U, x0):
         """One Gauss-Newton step at ``(X, U)``: returns ``(dX, dU, cost)`` or None on failure."""
+        N = self.N
+        lin = self.linearize(X, U)
+        H, g, Xs, c = self.condense(lin, self._x0 - X[0])
+        lb = np.tile(self.lb_u, N) - U.ravel()
+        ub = np.tile(self.ub_u, N) - U.ravel()
+        if len(self.sel):
+            Ac = Xs[1:, self.sel, :].reshape(N * len(self.sel), N * self.nu)
+            base = (X[1:, self.sel] + c[1:, self.sel]).ravel()
+            lbA = np.tile(self.lb_x, N) - base
+            ubA = np.tile(self.ub_x, N) - base
+        else:
+            Ac, lbA, ubA = np.zeros((0, N * self.nu)), np.zeros(0), np.zeros(0)
+        if self.fail_next > 0:
+            self.fail_next -= 1
+            return None
+        # the QP in the scaled controls z = dU / s
+        sc = np.tile(self.u_scale, N)
+        z = self._qp(H * np.outer(sc, sc), g * sc, Ac * sc, lb / sc, ub / sc, lbA, ubA)
+        if z is None or not np.all(np.isfinite(z)):
+            return None
+        dU = z * sc
+        dX = np.einsum("kij,j->ki", Xs, dU) + c
+        return dX, dU.reshape(N, self.nu), lin["cost"]
+
+    def linearize(self, X, U) -> dict:
+        """The shooting map and the residuals linearised at ``(X, U)`` (preview inputs set):
+        ``A`` (N, nx, nx), ``B`` (N, nx, nu), gaps ``d`` (N, nx), residuals ``r`` (N+1, nr)
+        with Jacobians ``Jx``, ``Ju``, and ``cost`` = 1/2 sum |r|^2."""
         N, nx, nu = self.N, self.nx, self.nu
-        x0 = self._x0
-        xn, Aa, Bb = self._rk4_sensitivities(X[:N], U)
-        d = xn - X[1:]
+        xn, A, Bb = self._rk4_sensitivities(X[:N], U)
         res = self._res
         res.inputs[0][:] = X
         res.inputs[1][:N] = U
         res.inputs[1][N] = U[-1]
         res.eval()
-        r = res.outputs[0]
-        Jx = res.outputs[1].reshape(N + 1, nx, self.nr).transpose(0, 2, 1)
-        Ju = res.outputs[2].reshape(N + 1, nu, self.nr).transpose(0, 2, 1)
-        cost = 0.5 * float(np.sum(r * r))
+        r = res.outputs[0].copy()
+        Jx = res.outputs[1].reshape(N + 1, nx, self.nr).transpose(0, 2, 1).copy()
+        Ju = res.outputs[2].reshape(N + 1, nu, self.nr).transpose(0, 2, 1).copy()
+        return {"A": A, "B": Bb, "d": xn - X[1:], "r": r, "Jx": Jx, "Ju": Ju, "cost": 0.5 * float(np.sum(r * r))}
+
+    def condense(self, lin, dx0):
+        """The Gauss-Newton QP on the controls: ``min 1/2 dU^T H dU + g^T dU`` with the predicted
+        state deviations ``dx_k = Xs[k] dU + c[k]`` (``dx_0 = dx0``).  Block recursions, O(N^2):
+        ``W_k = Q_k + A_k^T W_k+1 A_k``, adjoint ``lam_k = Q_k c_k + q_k + A_k^T lam_k+1``,
+        ``H_jj = B_j^T W_j+1 B_j + R_j``, ``H_ij = Xs[j]_i^T (A_j^T W_j+1 B_j + S_j)`` (i < j),
+        ``g_j = B_j^T lam_j+1 + S_j^T c_j + q_u,j``."""
+        N, nx, nu = self.N, self.nx, self.nu
+        Aa, Bb, d, r, Jx, Ju = lin["A"], lin["B"], lin["d"], lin["r"], lin["Jx"], lin["Ju"]
         Q = np.einsum("kri,krj->kij", Jx, Jx)
         Sx = np.einsum("kri,krj->kij", Jx, Ju)
         Ru = np.einsum("kri,krj->kij", Ju, Ju)
         qx = np.einsum("kri,kr->ki", Jx, r)
         qu = np.einsum("kri,kr->ki", Ju, r)
-        # offsets c_k (dU = 0) and sensitivities Xs[k] = d dx_k / d dU
         c = np.zeros((N + 1, nx))
-        c[0] = x0 - X[0]
+        c[0] = dx0
         Xs = np.zeros((N + 1, nx, N * nu))
         for k in range(N):
             c[k + 1] = Aa[k] @ c[k] + d[k]
             if k:
                 Xs[k + 1, :, :k * nu] = Aa[k] @ Xs[k, :, :k * nu]
             Xs[k + 1, :, k * nu:(k + 1) * nu] = Bb[k]
-        # backward recursions: W_k = Q_k + A_k^T W_k+1 A_k, lam_k = Q_k c_k + q_k + A_k^T lam_k+1
         H = np.zeros((N * nu, N * nu))
         g = np.zeros(N * nu)
         W = Q[N]
@@ -403,26 +436,7 @@ class MPCController:
                 H[blk, :j * nu] = H[:j * nu, blk].T
                 lam = Q[j] @ c[j] + qx[j] + Aa[j].T @ lam
                 W = Q[j] + Aa[j].T @ W @ Aa[j]
-        lb = np.tile(self.lb_u, N) - U.ravel()
-        ub = np.tile(self.ub_u, N) - U.ravel()
-        if len(self.sel):
-            Ac = Xs[1:, self.sel, :].reshape(N * len(self.sel), N * nu)
-            base = (X[1:, self.sel] + c[1:, self.sel]).ravel()
-            lbA = np.tile(self.lb_x, N) - base
-            ubA = np.tile(self.ub_x, N) - base
-        else:
-            Ac, lbA, ubA = np.zeros((0, N * nu)), np.zeros(0), np.zeros(0)
-        if self.fail_next > 0:
-            self.fail_next -= 1
-            return None
-        # the QP in the scaled controls z = dU / s
-        sc = np.tile(self.u_scale, N)
-        z = self._qp(H * np.outer(sc, sc), g * sc, Ac * sc, lb / sc, ub / sc, lbA, ubA)
-        if z is None or not np.all(np.isfinite(z)):
-            return None
-        dU = z * sc
-        dXf = np.einsum("kij,j->ki", Xs, dU) + c
-        return dXf, dU.reshape(N, nu), cost
+        return H, g, Xs, c
 
     def _qp(self, H, g, Ac, lb, ub, lbA, ubA):
         if self.s.qp_solver == "daqp":
