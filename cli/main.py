@@ -55,6 +55,7 @@ def cmd_bench(args) -> int:
     r["closed_loop"] = bench.closed_loop_benchmarks(problem, duration=0.5 if args.quick else 5.0, progress=say)
     say("allocation")
     r["allocation"] = bench.allocation_benchmarks(problem, calls=200 if args.quick else 2000)
+    r["mpc"] = bench.mpc_benchmarks(problem, duration=1.0 if args.quick else 5.0, progress=say)
     if args.plan and problem.plan is not None:
         r["plan"] = bench.plan_benchmarks(problem, progress=say)
     say("done")
@@ -63,6 +64,7 @@ def cmd_bench(args) -> int:
     else:
         print(bench.format_model_benchmarks(r["model"]))
         print(bench.format_closed_loop(r["closed_loop"], r["allocation"]))
+        print(bench.format_mpc_benchmarks(r["mpc"]))
         if "plan" in r:
             print(bench.format_plan_benchmarks(r["plan"]))
     return 0

@@ -67,6 +67,12 @@ def test_bench_json_quick():
               "pin_aba_us", "pin_rnea_us", "forward_dynamics_vs_pin_aba", "inverse_dynamics_vs_pin_rnea"):
         assert b[k] > 0, k
     assert b["compiled"] is True
+    m = json.loads(r.stdout)["mpc"]
+    for case in ("rti_N20", "rti_N40", "converged_N20", "converged_N40"):
+        v = m[case]
+        assert 0 < v["solver_step_ms_median"] <= v["solver_step_ms_p95"] <= v["solver_step_ms_max"], case
+        assert v["failed_steps"] == 0 and v["real_time_factor"] > 0
+    assert m["rti_N20"]["solver_iterations_mean"] == 1.0
 
 
 def test_readme_commands_match_ci():

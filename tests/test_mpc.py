@@ -291,3 +291,37 @@ def test_cli_simulate_mpc(tmp_path):
     for k in ("solver_step_ms_median", "solver_step_ms_p95", "solver_step_ms_max"):
         assert 0 < s[k] < 1000
     assert (tmp_path / "m.mcap").exists()
+
+
+def test_scalar_eta_dot_matches_the_model_kinematics(problem):
+    from uvms_opt.mpc import _eta_dot
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        eta = np.r_[rng.normal(size=3), rng.uniform(-1.2, 1.2, 3)]
+        nu = rng.normal(size=6)
+        x = np.r_[eta, np.zeros(problem.n_joints), nu, np.zeros(problem.n_joints)]
+        ref = np.asarray(problem.model.state_derivative(x, np.zeros(problem.model.nv)), float).ravel()[:6]
+        assert np.allclose(_eta_dot(eta, nu), ref, atol=1e-12)
+
+
+def test_screened_state_constraints_give_the_full_qp_step(problem):
+    """With joint 1 limited to +-0.05 rad while the reference turns it further, the QP with
+    only the rows near their bounds (re-solved with any row its solution violates) gives
+    the step of the QP with every row."""
+    links = list(problem.manipulator.links)
+    links[0] = dc.replace(links[0], joint=dc.replace(links[0].joint, lower=-0.05, upper=0.05))
+    p = dc.replace(problem, manipulator=dc.replace(problem.manipulator, links=tuple(links)))
+    steps = {}
+    for screen in (MPCController.SCREEN, np.inf):
+        ctrl = controller(p)
+        ctrl.SCREEN = screen
+        X, U = moving_guess(ctrl, t=3.0)
+        X[:, 6] = np.linspace(0.0, 0.04, ctrl.N + 1)  # the prediction heads for the limit
+        ctrl._x0 = X[0].copy()
+        dX, dU, _ = ctrl._sqp_step(X, U, X[0])
+        steps[screen] = (dX, dU, ctrl.qp_rows)
+    (dX, dU, rows), (dX_all, dU_all, rows_all) = steps[MPCController.SCREEN], steps[np.inf]
+    assert rows < rows_all
+    assert np.max(X[1:, 6] + dX[1:, 6]) == pytest.approx(0.05, abs=1e-7)  # the limit is active
+    assert np.abs(dU - dU_all).max() < 1e-6 * (1 + np.abs(dU_all).max())

@@ -109,6 +109,45 @@ def closed_loop_benchmarks(problem, duration: float = 5.0, progress=None) -> dic
     return out
 
 
+def mpc_benchmarks(problem, horizons=(20, 40), modes=("rti", "converged"), duration: float = 5.0,
+                   progress=None) -> dict:
+    """MPC solve time per control update (median, p95, max over the run's solves), SQP
+    iterations and the closed-loop real-time factor (no result file) on the problem's
+    scenario, per mode and horizon; the stage functions are compiled before the timing."""
+    from dataclasses import replace
+
+    from .closed_loop import simulate
+
+    say = progress or (lambda s: None)
+    out = {"duration_s": duration, "rate_hz": problem.mpc.rate, "step_s": problem.mpc.interval,
+           "qp_solver": problem.mpc.qp_solver}
+    for mode in modes:
+        for N in horizons:
+            say(f"mpc {mode}, horizon {N}")
+            p = replace(problem, mpc=replace(problem.mpc, mode=mode, horizon=N))
+            simulate(p, controller="mpc", duration=0.1)  # compile outside the timing
+            r = simulate(p, controller="mpc", duration=duration)
+            out[f"{mode}_N{N}"] = {k: r[k] for k in ("solver_step_ms_median", "solver_step_ms_p95",
+                                                     "solver_step_ms_max", "solver_iterations_mean",
+                                                     "failed_steps", "real_time_factor",
+                                                     "rms_end_effector_error_m")}
+    return out
+
+
+def format_mpc_benchmarks(r: dict) -> str:
+    lines = [f"MPC on the default scenario ({r['duration_s']:g} s, {r['rate_hz']:g} Hz, step {r['step_s']:g} s, "
+             f"QP {r['qp_solver']}): solve time per update"]
+    lines.append(f"  {'mode':<10} {'N':>3}  {'median ms':>9}  {'p95 ms':>7}  {'max ms':>7}  {'SQP it':>6}  "
+                 f"{'failed':>6}  {'RTF':>5}  {'EE RMS mm':>9}")
+    for k, v in r.items():
+        if isinstance(v, dict):
+            mode, N = k.rsplit("_N", 1)
+            lines.append(f"  {mode:<10} {N:>3}  {v['solver_step_ms_median']:9.2f}  {v['solver_step_ms_p95']:7.2f}  "
+                         f"{v['solver_step_ms_max']:7.2f}  {v['solver_iterations_mean']:6.2f}  {v['failed_steps']:6d}  "
+                         f"{v['real_time_factor']:5.1f}  {1e3 * v['rms_end_effector_error_m']:9.2f}")
+    return "\n".join(lines)
+
+
 def allocation_benchmarks(problem, calls: int = 2000) -> dict:
     """Median us per ``allocate()`` for each QP path on slowly varying requests that saturate
     some of the time, with the unconstrained shortcut off (every call solves the QP)."""

@@ -187,6 +187,10 @@ class MPCController:
         The current the controller assumes.
     """
 
+    #: state-constraint rows further than this from their bound (rad, rad/s, m) at the
+    #: linearisation point are left out of the QP unless its solution violates them
+    SCREEN = 0.5
+
     def __init__(self, problem, model, settings, dt: float, preview: ReferenceTable, current=None,
                  compile: bool = True):
         self.problem, self.model, self.s = problem, model, settings
@@ -287,11 +291,12 @@ class MPCController:
             self._held = (f, tm, np.concatenate([self.Bmat @ f, tm]))
         self.k += 1
         f, tm, tau = self._held
-        P, V, _ = self.preview.sample(np.array([t]))
-        e = np.concatenate([state.eta[0:3] - P[0, 0:3], _wrap_np(state.eta[3:6] - P[0, 3:6]), state.q - P[0, 6:]])
-        R = sp.rpy_matrix(NB, *state.eta[3:6])
-        eta_dot = np.r_[R @ state.nu[:3], sp.euler_rate_matrix(NB, state.eta[3], state.eta[4]) @ state.nu[3:]]
-        ed = np.concatenate([eta_dot - V[0, :6], state.qdot - V[0, 6:]])
+        k = min(int(round(t / self.preview.dt)), len(self.preview.P) - 1)
+        p, v = self.preview.P[k], self.preview.V[k]
+        eta, nu = state.eta, state.nu
+        e = np.concatenate([eta[0:3] - p[0:3], _wrap_np(eta[3:6] - p[3:6]), state.q - p[6:]])
+        eta_dot = _eta_dot(eta, nu)
+        ed = np.concatenate([eta_dot - v[:6], state.qdot - v[6:]])
         return Command(tau, e, ed, time.perf_counter() - t0, thrust=f, joint_torque=tm)
 
     # ------------------------------------------------------------------ the OCP
@@ -377,9 +382,22 @@ class MPCController:
             return None
         # the QP in the scaled controls z = dU / s
         sc = np.tile(self.u_scale, N)
-        z = self._qp(H * np.outer(sc, sc), g * sc, Ac * sc, lb / sc, ub / sc, lbA, ubA)
-        if z is None or not np.all(np.isfinite(z)):
-            return None
+        Hs, gs, Acs = H * np.outer(sc, sc), g * sc, Ac * sc
+        # state constraints screened: only rows within SCREEN of their bound at dU = 0 go into
+        # the QP; rows the solution violates are added and the QP solved again (exact: a
+        # relaxation's optimum that is feasible for every row is the optimum of the whole QP)
+        rows = np.flatnonzero(np.minimum(-lbA, ubA) < self.SCREEN)
+        while True:
+            z = self._qp(Hs, gs, Acs[rows], lb / sc, ub / sc, lbA[rows], ubA[rows])
+            if z is None or not np.all(np.isfinite(z)):
+                return None
+            v = Acs @ z
+            bad = np.flatnonzero((v < lbA - 1e-9) | (v > ubA + 1e-9))
+            bad = np.setdiff1d(bad, rows)
+            if not len(bad):
+                break
+            rows = np.union1d(rows, bad)
+        self.qp_rows = len(rows)
         dU = z * sc
         dX = np.einsum("kij,j->ki", Xs, dU) + c
         return dX, dU.reshape(N, self.nu), lin["cost"]
@@ -509,6 +527,18 @@ class MPCController:
     def _ode1(self, x, u):
         tau = np.concatenate([self.Bmat @ u[:self.n_thr], u[self.n_thr:]])
         return np.asarray(self.model.state_derivative(x, tau, self.current), float).ravel()
+
+
+def _eta_dot(eta, nu):
+    """``J_R(eta) nu`` (6,): NED velocity and zyx Euler-angle rates (numpy, scalar math)."""
+    cf, sf = math.cos(eta[3]), math.sin(eta[3])
+    ct, st = math.cos(eta[4]), math.sin(eta[4])
+    cp, sp_ = math.cos(eta[5]), math.sin(eta[5])
+    R = np.array([[cp * ct, cp * st * sf - sp_ * cf, cp * st * cf + sp_ * sf],
+                  [sp_ * ct, sp_ * st * sf + cp * cf, sp_ * st * cf - cp * sf],
+                  [-st, ct * sf, ct * cf]])
+    p, q, r = nu[3], nu[4], nu[5]
+    return np.r_[R @ nu[0:3], p + (sf * q + cf * r) * st / ct, cf * q - sf * r, (sf * q + cf * r) / ct]
 
 
 def _wrap_np(a):
