@@ -224,6 +224,47 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_compare(args) -> int:
+    from uvms_opt import load_problem
+    from uvms_opt.errors import UVMSError
+    from uvms_opt.main_job import COMPARISON_KEYS, track
+    from uvms_opt.report import summary_table
+
+    if args.duration is not None and not args.duration > 0:
+        raise UVMSError(f"--duration: must be positive, got {args.duration:g}")
+    problem = load_problem(args.problem)
+    plan = None
+    if args.plan is not None:
+        from uvms_opt.plan_io import load_plan
+
+        plan = load_plan(args.plan)
+    out = None
+    if args.out is not None:
+        out = args.out
+        os.makedirs(out, exist_ok=True)
+    tty = sys.stderr.isatty() and not args.json
+
+    def progress(stage, fraction):
+        if tty:
+            sys.stderr.write(f"\r\033[Kcompare: {stage} {100 * fraction:3.0f}%")
+            sys.stderr.flush()
+    try:
+        summaries, files = track(problem, plan, args.controllers, out, duration=args.duration, say=progress)
+    finally:
+        if tty:
+            sys.stderr.write("\r\033[K")
+    if args.json:
+        _print_json(summaries)
+        return 0
+    ref = f"the plan {args.plan}" if plan is not None else "the scenario's waypoints"
+    print(f"{problem.name}: {', '.join(summaries)} on the same scenario and {ref}")
+    for c, f in files.items():
+        print(f"run {c} -> {f}")
+    print()
+    print(summary_table(summaries, COMPARISON_KEYS), end="")
+    return 0
+
+
 def _add_report_and_run(sub) -> None:
     r = sub.add_parser("report", help="PNG figures and summary.md of result files (runs, plans), overlaid")
     r.add_argument("files", nargs="+", help="MCAP result files (runs or plans)")
@@ -232,10 +273,19 @@ def _add_report_and_run(sub) -> None:
     j = sub.add_parser("run", help="the main job: plan the problem's [plan], track it with each controller, report")
     j.add_argument("problem", nargs="?", default=None, help="problem (default: the shipped default)")
     j.add_argument("--out", default="results", help="output folder (default: results)")
-    j.add_argument("--controllers", nargs="+", default=["fbl"], help="controllers tracking the plan (default: fbl)")
+    j.add_argument("--controllers", nargs="+", default=["fbl", "mpc"],
+                   help="controllers tracking the plan (default: fbl mpc)")
     j.add_argument("--knots", type=int, default=None, help="shooting intervals (default: the problem's)")
     j.add_argument("--solver", choices=("fatrop", "ipopt"), default=None, help="NLP solver (default: the problem's)")
     j.set_defaults(func=cmd_run)
+    c = sub.add_parser("compare", help="feedback linearisation and MPC on the same scenario, plan and seed: one table")
+    c.add_argument("problem", nargs="?", default=None, help="problem (default: the shipped default)")
+    c.add_argument("--plan", default=None, help="track this plan file (default: the scenario's waypoints)")
+    c.add_argument("--controllers", nargs="+", default=["fbl", "mpc"], help="default: fbl mpc")
+    c.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's, or plan + 2 s)")
+    c.add_argument("--out", default=None, help="folder for one MCAP file per controller (default: none)")
+    c.add_argument("--json", action="store_true", help="one JSON object with an entry per controller")
+    c.set_defaults(func=cmd_compare)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -325,3 +325,24 @@ def test_screened_state_constraints_give_the_full_qp_step(problem):
     assert rows < rows_all
     assert np.max(X[1:, 6] + dX[1:, 6]) == pytest.approx(0.05, abs=1e-7)  # the limit is active
     assert np.abs(dU - dU_all).max() < 1e-6 * (1 + np.abs(dU_all).max())
+
+
+def test_cli_compare_json_has_one_entry_per_controller_on_the_same_scenario(tmp_path):
+    exe = Path(sys.executable).parent / "uvms-opt"
+    r = subprocess.run([str(exe), "compare", "--duration", "2", "--json", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert set(s) == {"fbl", "mpc"}
+    for c, v in s.items():
+        assert v["controller"] == c and v["status"] == "finished"
+        for k in ("rms_end_effector_error_m", "thrust_saturation_fraction", "thruster_energy_J", "real_time_factor",
+                  "solver_step_ms_median", "solver_step_ms_p95", "solver_step_ms_max", "failed_steps"):
+            assert k in v, (c, k)
+        assert (tmp_path / f"{c}.mcap").exists()
+    # the same scenario: current, duration and seed-driven disturbances identical
+    assert s["fbl"]["current_ned_m_s"] == s["mpc"]["current_ned_m_s"]
+    assert s["fbl"]["simulated_s"] == s["mpc"]["simulated_s"] == 2.0
+    r = subprocess.run([str(exe), "compare", "--controllers", "fbl", "pid"], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2 and "pid" in r.stderr and "Traceback" not in r.stderr

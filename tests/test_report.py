@@ -173,16 +173,18 @@ def test_run_command_plans_tracks_and_reports(tmp_path):
     out = tmp_path / "job"
     r = uvms("run", "--knots", 10, "--solver", "ipopt", "--out", out)
     assert r.returncode == 0, r.stderr
-    assert (out / "plan.mcap").is_file() and (out / "fbl.mcap").is_file()
+    assert (out / "plan.mcap").is_file() and (out / "fbl.mcap").is_file() and (out / "mpc.mcap").is_file()
     _check_figures(out / "report", RUN_FIGURES)
-    run_summary = read_run(out / "fbl.mcap").summary
-    assert run_summary["reference"] == "plan" and run_summary["status"] == "finished"
     table = _summary_columns(r.stdout[r.stdout.index("|"):])
-    assert list(table) == ["fbl"] and list(table["fbl"]) == list(COMPARISON_KEYS)
-    for k in COMPARISON_KEYS[:-1]:
-        assert math.isclose(float(table["fbl"][k]), run_summary[k], rel_tol=5e-6), k
+    assert list(table) == ["fbl", "mpc"]
+    for c in ("fbl", "mpc"):
+        run_summary = read_run(out / f"{c}.mcap").summary
+        assert run_summary["reference"] == "plan" and run_summary["status"] == "finished"
+        assert list(table[c]) == list(COMPARISON_KEYS)
+        for k in COMPARISON_KEYS[:-1]:
+            assert math.isclose(float(table[c][k]), run_summary[k], rel_tol=5e-6), (c, k)
     cols = _summary_columns((out / "report" / "summary.md").read_text())
-    assert list(cols) == ["plan (plan.mcap)", "fbl (fbl.mcap)"]
+    assert list(cols) == ["plan (plan.mcap)", "fbl (fbl.mcap)", "mpc (mpc.mcap)"]
 
 
 def test_run_checks_its_input_before_anything_runs(tmp_path):

@@ -21,8 +21,11 @@ from .errors import RunFailed, UVMSError
 #: Metrics of the comparison table, in order (keys of the simulation summary).
 COMPARISON_KEYS = ("rms_position_error_m", "rms_attitude_error_rad", "rms_joint_error_rad",
                    "rms_end_effector_error_m", "max_end_effector_error_m", "max_thrust_N",
-                   "thrust_saturation_fraction", "thruster_energy_J", "controller_step_us_median",
-                   "real_time_factor", "status")
+                   "thrust_saturation_fraction", "thruster_energy_J", "solver_step_ms_median",
+                   "solver_step_ms_p95", "solver_step_ms_max", "failed_steps", "real_time_factor", "status")
+
+#: The controllers the main job and ``uvms-opt compare`` run by default.
+DEFAULT_CONTROLLERS = ("fbl", "mpc")
 
 
 @dataclass
@@ -56,7 +59,7 @@ class JobResult:
         return summary_table(self.summaries, COMPARISON_KEYS)
 
 
-def run(problem, out_dir, controllers: Sequence[str] = ("fbl",),
+def run(problem, out_dir, controllers: Sequence[str] = DEFAULT_CONTROLLERS,
         progress: Callable[[str, float], None] | None = None, knots: int | None = None,
         solver: str | None = None) -> JobResult:
     """Plan ``problem``'s ``[plan]``, track the plan with each controller, report.
@@ -82,17 +85,13 @@ def run(problem, out_dir, controllers: Sequence[str] = ("fbl",),
         The planner did not converge (``plan.mcap`` holds its last iterate) or a run diverged
         (its file is written); the files written so far stay.
     """
-    from .closed_loop import CONTROLLERS, simulate
     from .plan_io import write_plan
     from .planner import PlanFailed, Planner
     from .report import report
-    from .simulator import DivergenceError
 
     if problem.plan is None:
         raise UVMSError(f"{problem.path}: run: the problem has no [plan] table")
-    unknown = [c for c in controllers if c not in CONTROLLERS]
-    if unknown or not controllers:
-        raise UVMSError(f"run: unknown controller(s) {unknown} (choose from {', '.join(CONTROLLERS)})")
+    _check_controllers(controllers, "run")
     say = progress or (lambda stage, fraction: None)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -105,18 +104,44 @@ def run(problem, out_dir, controllers: Sequence[str] = ("fbl",),
         raise RunFailed(f"run: {e} (last iterate in {job.plan_file})") from e
     write_plan(plan, job.plan_file, problem)
     job.plan_stats = dict(plan.stats)
-    for c in controllers:
-        out = out_dir / f"{c}.mcap"
-        try:
-            job.summaries[c] = simulate(problem, controller=c, plan=plan, out=out,
-                                        progress=lambda frac, t, wall, c=c: say(c, frac))
-        except DivergenceError as e:
-            raise RunFailed(f"run: {c}: {e} (result in {out})") from e
-        job.run_files[c] = out
+    job.summaries, job.run_files = track(problem, plan, controllers, out_dir, say=say, what="run")
     say("report", 0.0)
     job.report_dir = out_dir / "report"
     report([job.plan_file, *job.run_files.values()], job.report_dir)
     return job
 
 
-__all__ = ["run", "JobResult", "COMPARISON_KEYS"]
+def _check_controllers(controllers, what):
+    from .closed_loop import CONTROLLERS
+
+    unknown = [c for c in controllers if c not in CONTROLLERS]
+    if unknown or not controllers:
+        raise UVMSError(f"{what}: unknown controller(s) {unknown} (choose from {', '.join(CONTROLLERS)})")
+
+
+def track(problem, plan, controllers: Sequence[str] = DEFAULT_CONTROLLERS, out_dir=None,
+          duration: float | None = None, say=None, what: str = "compare") -> tuple[dict, dict]:
+    """Run each controller on the same scenario (disturbances, mismatch, seed) and the same
+    reference: ``plan`` if given, else the scenario's waypoints.  Returns ``(summaries,
+    files)`` keyed by controller; with ``out_dir`` each run is written to ``<controller>.mcap``.
+
+    Raises RunFailed (a run diverged: its file is written) or UVMSError (unknown controller)."""
+    from .closed_loop import simulate
+    from .simulator import DivergenceError
+
+    _check_controllers(controllers, what)
+    say = say or (lambda stage, fraction: None)
+    summaries, files = {}, {}
+    for c in controllers:
+        out = None if out_dir is None else Path(out_dir) / f"{c}.mcap"
+        try:
+            summaries[c] = simulate(problem, controller=c, plan=plan, out=out, duration=duration,
+                                    progress=lambda frac, t, wall, c=c: say(c, frac))
+        except DivergenceError as e:
+            raise RunFailed(f"{what}: {c}: {e}" + (f" (result in {out})" if out else "")) from e
+        if out is not None:
+            files[c] = out
+    return summaries, files
+
+
+__all__ = ["run", "track", "JobResult", "COMPARISON_KEYS", "DEFAULT_CONTROLLERS"]
