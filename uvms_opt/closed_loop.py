@@ -146,8 +146,8 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
     dt = 1.0 / sc.control_rate
     steps = int(round(T / dt))
     nominal = problem.model
-    plant = nominal if (sc.added_mass_error == 0 and sc.damping_error == 0) else \
-        nominal.perturbed(1 + sc.added_mass_error, 1 + sc.damping_error)
+    plant = nominal if (sc.added_mass_error == 0 and sc.damping_error == 0 and sc.payload is None) else \
+        nominal.perturbed(1 + sc.added_mass_error, 1 + sc.damping_error, sc.payload)
     cur = current_function(sc)
     sim = Simulator(plant, dt, sc.substeps, current=cur, sigma_c=sc.sigma_c, vortex_shedding=sc.vortex_shedding,
                     seed=sc.seed, compile=compile)

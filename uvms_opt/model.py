@@ -95,12 +95,15 @@ class UVMSModel:
     """
 
     def __init__(self, problem, added_mass_scale: float = 1.0, damping_scale: float = 1.0,
-                 abs_eps: float = 0.0):
+                 abs_eps: float = 0.0, payload=None):
         """``added_mass_scale`` and ``damping_scale`` multiply every added-mass and every
         damping/drag coefficient (vehicle and links): a perturbed plant for mismatch studies.
         ``abs_eps`` > 0 replaces ``|v|`` in the quadratic damping and drag by
-        ``sqrt(v^2 + eps^2) - eps`` (m/s, rad/s): a twice-differentiable model for optimizers."""
+        ``sqrt(v^2 + eps^2) - eps`` (m/s, rad/s): a twice-differentiable model for optimizers.
+        ``payload`` (a :class:`uvms_opt.scenario.Payload`, optional): a point mass with a
+        displaced volume rigidly attached at the end-effector point (see :func:`with_payload`)."""
         self.problem = problem
+        self.payload = payload
         self.abs_eps = float(abs_eps)
         self.added_mass_scale, self.damping_scale = float(added_mass_scale), float(damping_scale)
         env, veh, man = problem.environment, problem.vehicle, problem.manipulator
@@ -145,6 +148,8 @@ class UVMSModel:
             links.append(_LinkConst(dh.alpha, dh.a, dh.d, dh.theta_offset, S, I_rb, 0.5 * (I_a + I_a.T),
                                     np.asarray(lk.center_of_mass, float), np.asarray(lk.center_of_buoyancy, float),
                                     lk.mass, rho * lk.displaced_volume if wet else 0.0, drag))
+        if payload is not None:
+            links[-1] = with_payload(links[-1], payload.mass, rho * payload.volume if wet else 0.0, self.ee_p)
         self.links = tuple(links)
         self.joint_armature = np.array([lk.joint.armature for lk in man.links])
         self.joint_damping = np.array([lk.joint.damping for lk in man.links])
@@ -152,20 +157,21 @@ class UVMSModel:
         self.task_rows = [("x", "y", "z", "wx", "wy", "wz").index(t) for t in man.task]
 
     # ------------------------------------------------------------------ variants
-    def perturbed(self, added_mass_scale: float, damping_scale: float) -> "UVMSModel":
-        """The same problem with scaled added mass and damping (see ``__init__``)."""
-        return UVMSModel(self.problem, added_mass_scale, damping_scale, self.abs_eps)
+    def perturbed(self, added_mass_scale: float, damping_scale: float, payload=None) -> "UVMSModel":
+        """The same problem with scaled added mass and damping and an optional end-effector
+        payload (see ``__init__``): a plant that differs from the controller's model."""
+        return UVMSModel(self.problem, added_mass_scale, damping_scale, self.abs_eps, payload)
 
     def smoothed(self, abs_eps: float) -> "UVMSModel":
         """The same model with ``|v|`` smoothed (see ``__init__``), for optimizers."""
-        return UVMSModel(self.problem, self.added_mass_scale, self.damping_scale, abs_eps)
+        return UVMSModel(self.problem, self.added_mass_scale, self.damping_scale, abs_eps, self.payload)
 
     def dry(self) -> "UVMSModel":
         """The same system with every water effect off (no added mass, damping, drag,
         buoyancy or current): the rigid multibody system Pinocchio computes."""
         p = self.problem
         env = dataclasses.replace(p.environment, hydrodynamics=False, current=np.zeros(3))
-        return UVMSModel(dataclasses.replace(p, environment=env))
+        return UVMSModel(dataclasses.replace(p, environment=env), payload=self.payload)
 
     # ------------------------------------------------------------------ helpers
     def _current(self, current):
@@ -648,6 +654,25 @@ class UVMSModel:
         return {"vehicle": (wv, bv), "arm": (wa, ba)}
 
 
+def with_payload(lc: _LinkConst, mass: float, buoyancy_mass: float, point: np.ndarray) -> _LinkConst:
+    """Link constants ``lc`` with a point mass ``mass`` (kg) and the buoyancy ``buoyancy_mass``
+    (rho V, kg) of its displaced volume, both at ``point`` (link frame, m), rigidly attached.
+
+    Spatial inertias about a common origin add (Featherstone 2008, Sec. 2.13): the point mass
+    contributes ``rigid_inertia(mass, point, 0)``, which is the parallel-axis term; weight and
+    buoyancy act at the combined centres ``(m c + m_p p) / (m + m_p)`` and
+    ``(rho V c_B + rho V_p p) / (rho V + rho V_p)``.  The payload carries no added mass or drag
+    of its own: the link's cylinder keeps them.
+    """
+    point = np.asarray(point, float)
+    m = lc.mass + mass
+    com = (lc.mass * lc.com + mass * point) / m
+    bm = lc.buoyancy_mass + buoyancy_mass
+    cob = (lc.buoyancy_mass * lc.cob + buoyancy_mass * point) / bm if bm > 0 else lc.cob
+    I_rb = lc.I_rb + sp.rigid_inertia(NUMPY, mass, point, np.zeros((3, 3)))
+    return dataclasses.replace(lc, I_rb=I_rb, com=com, mass=m, buoyancy_mass=bm, cob=cob)
+
+
 def as_numpy(x) -> np.ndarray:
     """A CasADi DM or numpy value as a float ndarray (vectors 1-D)."""
     if isinstance(x, ca.DM):
@@ -656,4 +681,4 @@ def as_numpy(x) -> np.ndarray:
     return np.asarray(x, float)
 
 
-__all__ = ["UVMSModel", "EarthFrameModel", "as_numpy"]
+__all__ = ["UVMSModel", "EarthFrameModel", "as_numpy", "with_payload"]

@@ -310,7 +310,7 @@ def _field_names() -> frozenset:
 
     for cls in (Environment, Vehicle, DH, Cylinder, Joint, Link, Frame, Manipulator, Thruster, Problem,
                 sc.Scenario, sc.ControllerSettings, sc.PIDGains, sc.ReferenceLimits, sc.AllocationSettings,
-                sc.Waypoint, sc.ThrusterFailure):
+                sc.Waypoint, sc.ThrusterFailure, sc.Payload):
         names.update(f.name for f in dataclasses.fields(cls))
     from . import plan_settings as ps
 

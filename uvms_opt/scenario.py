@@ -31,6 +31,15 @@ class ThrusterFailure:
 
 
 @dataclass(frozen=True)
+class Payload:
+    """A point mass rigidly attached at the end-effector point, plant only (the controller's
+    model does not know it); its displaced volume gives buoyancy at the same point."""
+
+    mass: float = 0.0  #: kg
+    volume: float = 0.0  #: m^3, displaced volume
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A closed-loop run."""
 
@@ -50,6 +59,7 @@ class Scenario:
     initial_q: np.ndarray | None = None  #: default: mid-range of the joint limits
     waypoints: tuple[Waypoint, ...] = ()  #: default: built by :func:`default_waypoints`
     thruster_failures: tuple[ThrusterFailure, ...] = ()
+    payload: Payload | None = None  #: end-effector payload, plant only
 
 
 @dataclass(frozen=True)
@@ -214,5 +224,9 @@ def parse_scenario(t, links, n_thrusters: int, environment_current=None) -> Scen
         fails.append(ThrusterFailure(idx, f.number("time", 0.0, nonneg=True)))
         f.finish()
     kw["thruster_failures"] = tuple(fails)
+    if t.has("payload"):
+        pt = t.table("payload")
+        kw["payload"] = Payload(pt.number("mass", 0.0, nonneg=True), pt.number("volume", 0.0, nonneg=True))
+        pt.finish()
     t.finish()
     return Scenario(**kw)

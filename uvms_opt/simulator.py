@@ -80,10 +80,10 @@ def vortex_lift(model, q, zeta, eta, current, rotation, phase, lift_coeff):
     rho = model.problem.environment.water_density
     nu_k = model.problem.environment.kinematic_viscosity
     wrenches, rates = [], []
-    for k, ((vr, _), lk, lc) in enumerate(zip(model.link_twists(q, eta, zeta, current, rotation),
-                                               model.problem.manipulator.links, model.links)):
+    for k, ((vr, _), lk) in enumerate(zip(model.link_twists(q, eta, zeta, current, rotation),
+                                           model.problem.manipulator.links)):
         E = B.asmat(sp.rotation_from_axis(lk.cylinder.axis))
-        c = B.asvec(lc.com)
+        c = B.asvec(lk.center_of_mass)  # where the lumped drag acts (not moved by a payload)
         u = E.T @ (vr[0:3] + B.cross(vr[3:6], c))
         un = B.sqrt(u[1] * u[1] + u[2] * u[2] + 1e-12)
         D, L = 2 * lk.cylinder.radius, lk.cylinder.length
