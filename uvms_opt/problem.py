@@ -159,6 +159,7 @@ class Problem:
     reference: object = None  #: :class:`uvms_opt.scenario.ReferenceLimits`
     allocation: object = None  #: :class:`uvms_opt.scenario.AllocationSettings`
     plan: object = None  #: :class:`uvms_opt.plan_settings.PlanSettings`, or None without ``[plan]``
+    sweep: object = None  #: :class:`uvms_opt.sweep_settings.SweepSettings`, or None without ``[sweep]``
 
     @cached_property
     def model(self):
@@ -313,12 +314,13 @@ def _field_names() -> frozenset:
                 sc.Waypoint, sc.ThrusterFailure, sc.Payload):
         names.update(f.name for f in dataclasses.fields(cls))
     from . import plan_settings as ps
+    from . import sweep_settings as ss
 
-    for cls in (ps.PlanSettings, ps.KeepOut, ps.EEWaypoint):
+    for cls in (ps.PlanSettings, ps.KeepOut, ps.EEWaypoint, ss.SweepSettings, ss.Distribution):
         names.update(f.name for f in dataclasses.fields(cls))
     names.update({"initial", "eta", "q", "start", "goal", "bounds", "eta_tolerance", "end_effector",
                   "end_effector_tolerance", "end_effector_rpy", "end_effector_rpy_tolerance", "rest",
-                  "roll_pitch", "manipulability", "t"})
+                  "roll_pitch", "manipulability", "t", "distribution"})
     return frozenset(names)
 
 
@@ -589,5 +591,9 @@ def parse_problem(data: dict, *, file: str = "<dict>", text: str = "") -> Proble
         from .plan_settings import parse_plan
 
         settings["plan"] = parse_plan(top.table("plan"), man.links, settings["scenario"])
+    if top.has("sweep"):
+        from .sweep_settings import parse_sweep
+
+        settings["sweep"] = parse_sweep(top.table("sweep"), settings["scenario"], len(ths))
     top.finish()
     return Problem(name, desc, env, veh, man, ths, path=file, text=text, **settings)
