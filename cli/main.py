@@ -183,6 +183,53 @@ def cmd_plan(args) -> int:
     return 0
 
 
+def _sweep_progress(enabled: bool):
+    """Samples done / total, failures and ETA on stderr when it is a terminal."""
+    if not (enabled and sys.stderr.isatty()):
+        return None
+
+    def cb(done, total, failed, elapsed):
+        eta = elapsed / done * (total - done)
+        sys.stderr.write(f"\r\033[Ksweep: {done}/{total} runs, {failed} failed, ETA {eta:5.0f} s")
+        sys.stderr.flush()
+        if done == total:
+            sys.stderr.write("\r\033[K")
+    return cb
+
+
+def cmd_sweep(args) -> int:
+    from uvms_opt import load_problem
+    from uvms_opt.sweep import resolve_controllers, run_sweep
+    from uvms_opt.sweep_results import format_aggregate, json_ready
+
+    resolve_controllers(args.controller)  # before loading anything
+    r = run_sweep(load_problem(args.problem), args.out, samples=args.samples, seed=args.seed,
+                  controller=args.controller, scheduler=args.scheduler, workers=args.workers,
+                  progress=_sweep_progress(not args.json))
+    if args.json:
+        _print_json(json_ready(r))
+    else:
+        print(f"sweep of {r['problem']}: {r['samples']} samples, seed {r['seed']}, ran {r['ran']} "
+              f"(skipped {r['skipped']} already done) -> {r['out']}")
+        print(format_aggregate(r["aggregate"]))
+    return 0
+
+
+def _add_sweep_parser(sub) -> None:
+    w = sub.add_parser("sweep", help="Monte Carlo campaign over the problem's [sweep] table, on Dask (resumable)")
+    w.add_argument("problem", nargs="?", default=None, help="problem (default: the shipped default)")
+    w.add_argument("--samples", type=int, default=None, help="number of samples (default: the [sweep] table's)")
+    w.add_argument("--controller", default="fbl", help="fbl (default), mpc or both")
+    w.add_argument("--seed", type=int, default=None, help="campaign seed (default: the [sweep] table's)")
+    w.add_argument("--scheduler", default=None, help="address of a running Dask scheduler, e.g. tcp://host:8786 "
+                   "(default: a local cluster)")
+    w.add_argument("--workers", type=int, default=None, help="local worker processes (default: one per core; "
+                   "0: serially in this process)")
+    w.add_argument("--out", default="sweep", help="campaign directory (default: sweep); rerun to resume")
+    w.add_argument("--json", action="store_true", help="print the aggregate as one JSON object")
+    w.set_defaults(func=cmd_sweep)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uvms-opt", description="Underwater vehicle-manipulator systems: "
                                 "model, plan, control, simulate.")
@@ -214,6 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", default="plan.mcap", help="MCAP plan file (default: plan.mcap)")
     pl.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
     pl.set_defaults(func=cmd_plan)
+    _add_sweep_parser(sub)
     return p
 
 

@@ -158,6 +158,15 @@ def aggregate(rows: list[dict], controllers) -> dict:
     return out
 
 
+def json_ready(obj):
+    """``obj`` with every NaN replaced by ``None`` (JSON has no NaN)."""
+    if isinstance(obj, dict):
+        return {k: json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_ready(v) for v in obj]
+    return None if isinstance(obj, float) and math.isnan(obj) else obj
+
+
 def _aggregate_csv(agg: dict) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
