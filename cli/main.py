@@ -57,6 +57,8 @@ def cmd_bench(args) -> int:
     r["allocation"] = bench.allocation_benchmarks(problem, calls=200 if args.quick else 2000)
     if args.plan and problem.plan is not None:
         r["plan"] = bench.plan_benchmarks(problem, progress=say)
+    if args.sweep:
+        r["sweep"] = bench.sweep_benchmarks(problem, progress=say)
     say("done")
     if args.json:
         _print_json(r)
@@ -65,6 +67,8 @@ def cmd_bench(args) -> int:
         print(bench.format_closed_loop(r["closed_loop"], r["allocation"]))
         if "plan" in r:
             print(bench.format_plan_benchmarks(r["plan"]))
+        if "sweep" in r:
+            print(bench.format_sweep_benchmarks(r["sweep"]))
     return 0
 
 
@@ -245,6 +249,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     b.add_argument("--quick", action="store_true", help="short loops (a smoke run; rough figures)")
     b.add_argument("--plan", action="store_true", help="also the planner (N = 50 and 100, fatrop and ipopt; minutes)")
+    b.add_argument("--sweep", action="store_true", help="also sweep throughput with 1 and 2 local Dask workers "
+                   "(8 samples x 1 s; about a minute)")
     b.set_defaults(func=cmd_bench)
     m = sub.add_parser("simulate", help="closed-loop simulation of the problem's scenario, logged to MCAP")
     m.add_argument("problem", nargs="?", default=None, help="problem (default: the shipped default)")

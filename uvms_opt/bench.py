@@ -184,3 +184,54 @@ def format_plan_benchmarks(r: dict) -> str:
         else:
             lines.append(f"  {k:<12} did not converge ({v['status']}) after {v['first_solve_s']:.1f} s")
     return "\n".join(lines)
+
+
+def sweep_benchmarks(problem, samples: int = 8, duration: float = 1.0, workers=(1, 2), repeats: int = 3,
+                     progress=None) -> dict:
+    """Throughput of ``uvms-opt sweep`` (runs per minute) on a local Dask cluster of each size in
+    ``workers``: the median over ``repeats`` campaigns of ``samples`` samples of ``duration`` s
+    (fresh directories, no plots), after a warm-up campaign that starts the workers' imports.
+    Cluster start-up is reported apart.  Parallel efficiency = throughput(w) / (w throughput(1))."""
+    import dataclasses
+    import tempfile
+
+    from .sweep import local_cluster, run_sweep
+
+    if problem.sweep is None:
+        raise ValueError(f"{problem.path}: sweep: the problem has no [sweep] table")
+    p = dataclasses.replace(problem, sweep=dataclasses.replace(problem.sweep, duration=duration))
+    say = progress or (lambda s: None)
+    out = {"samples": samples, "duration_s": duration, "repeats": repeats}
+    with tempfile.TemporaryDirectory() as tmp:
+        for w in workers:
+            say(f"sweep, {w} local worker(s)")
+            t0 = time.perf_counter()
+            cluster = local_cluster(w)
+            start = time.perf_counter() - t0
+            try:
+                run_sweep(p, f"{tmp}/warm{w}", samples=2 * w, scheduler=cluster.scheduler_address, plots=False)
+                walls = []
+                for r in range(repeats):
+                    t0 = time.perf_counter()
+                    run_sweep(p, f"{tmp}/w{w}r{r}", samples=samples, scheduler=cluster.scheduler_address,
+                              plots=False)
+                    walls.append(time.perf_counter() - t0)
+            finally:
+                cluster.close()
+            wall = statistics.median(walls)
+            out[f"workers_{w}"] = {"cluster_start_s": start, "campaign_s": wall, "runs_per_minute": 60 * samples / wall}
+    base = out[f"workers_{workers[0]}"]["runs_per_minute"] / workers[0]
+    for w in workers:
+        out[f"workers_{w}"]["parallel_efficiency"] = out[f"workers_{w}"]["runs_per_minute"] / (w * base)
+    return out
+
+
+def format_sweep_benchmarks(r: dict) -> str:
+    lines = [f"sweep: {r['samples']} samples x {r['duration_s']:g} s on a local Dask cluster, "
+             f"medians of {r['repeats']} campaigns"]
+    for k, v in r.items():
+        if k.startswith("workers_"):
+            lines.append(f"  {k[8:]:>2} worker(s): {v['runs_per_minute']:6.1f} runs/min "
+                         f"({v['campaign_s']:.2f} s per campaign), parallel efficiency {v['parallel_efficiency']:.2f}, "
+                         f"cluster start {v['cluster_start_s']:.1f} s")
+    return "\n".join(lines)

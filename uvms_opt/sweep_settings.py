@@ -146,8 +146,8 @@ def parse_sweep(t, scenario, n_thrusters: int) -> SweepSettings:
 
 
 def draw_sample(settings: SweepSettings, seed: int, index: int, n_thrusters: int) -> dict:
-    """The inputs of sample ``index`` (plain data): its simulation seed (vortex phases), the
-    horizontal current, the plant's scale factors, the payload and the failing thrusters with
+    """The inputs of sample ``index`` (plain data): its simulation seed (vortex phases) and
+    duration, the horizontal current, the plant's scale factors, the payload and the failing thrusters with
     their failure times.  Depends on ``(seed, index)`` and the settings only."""
     rng = np.random.default_rng([seed, index])
     sim_seed = int(rng.integers(0, 2**63 - 1))
@@ -161,6 +161,7 @@ def draw_sample(settings: SweepSettings, seed: int, index: int, n_thrusters: int
     return {
         "index": int(index),
         "seed": sim_seed,
+        "duration_s": s.duration,
         "current_speed_m_s": s.current_speed.draw(u[0]),
         "current_direction_rad": s.current_direction.draw(u[1]),
         "added_mass_scale": s.added_mass_scale.draw(u[2]),
