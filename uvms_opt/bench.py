@@ -196,6 +196,7 @@ def sweep_benchmarks(problem, samples: int = 8, duration: float = 1.0, workers=(
     import tempfile
 
     from .sweep import local_cluster, run_sweep
+    from .sweep_results import RUNS_FILE, read_rows
 
     if problem.sweep is None:
         raise ValueError(f"{problem.path}: sweep: the problem has no [sweep] table")
@@ -210,16 +211,19 @@ def sweep_benchmarks(problem, samples: int = 8, duration: float = 1.0, workers=(
             start = time.perf_counter() - t0
             try:
                 run_sweep(p, f"{tmp}/warm{w}", samples=2 * w, scheduler=cluster.scheduler_address, plots=False)
-                walls = []
+                walls, runs = [], []
                 for r in range(repeats):
                     t0 = time.perf_counter()
                     run_sweep(p, f"{tmp}/w{w}r{r}", samples=samples, scheduler=cluster.scheduler_address,
                               plots=False)
                     walls.append(time.perf_counter() - t0)
+                    runs += [row["wall_time_s"] for row in read_rows(f"{tmp}/w{w}r{r}/{RUNS_FILE}")]
             finally:
                 cluster.close()
             wall = statistics.median(walls)
-            out[f"workers_{w}"] = {"cluster_start_s": start, "campaign_s": wall, "runs_per_minute": 60 * samples / wall}
+            # one run's time inside its worker: grows with w when the cores are shared, not with Dask
+            out[f"workers_{w}"] = {"cluster_start_s": start, "campaign_s": wall, "runs_per_minute": 60 * samples / wall,
+                                   "run_s_median": statistics.median(runs)}
     base = out[f"workers_{workers[0]}"]["runs_per_minute"] / workers[0]
     for w in workers:
         out[f"workers_{w}"]["parallel_efficiency"] = out[f"workers_{w}"]["runs_per_minute"] / (w * base)
@@ -232,6 +236,6 @@ def format_sweep_benchmarks(r: dict) -> str:
     for k, v in r.items():
         if k.startswith("workers_"):
             lines.append(f"  {k[8:]:>2} worker(s): {v['runs_per_minute']:6.1f} runs/min "
-                         f"({v['campaign_s']:.2f} s per campaign), parallel efficiency {v['parallel_efficiency']:.2f}, "
-                         f"cluster start {v['cluster_start_s']:.1f} s")
+                         f"({v['campaign_s']:.2f} s per campaign, {v['run_s_median']:.3f} s per run in its worker), "
+                         f"parallel efficiency {v['parallel_efficiency']:.2f}, cluster start {v['cluster_start_s']:.1f} s")
     return "\n".join(lines)

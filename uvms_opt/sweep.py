@@ -35,8 +35,9 @@ def resolve_controllers(name: str) -> tuple[str, ...]:
     names = CONTROLLER_GROUPS.get(name, (name,))
     for c in names:
         if c not in CONTROLLERS:
-            known = ", ".join((*CONTROLLERS, *CONTROLLER_GROUPS))
-            raise UVMSError(f"--controller: {c!r} is not available in this version (known: {known})")
+            group = f"; {name!r} stands for {' and '.join(names)}" if name in CONTROLLER_GROUPS else ""
+            raise UVMSError(f"--controller: {c!r} is not available in this version "
+                            f"(available: {', '.join(CONTROLLERS)}{group})")
     return names
 
 
@@ -104,7 +105,9 @@ def local_cluster(workers: int | None = None):
     simulations hold the GIL, so threads would not run in parallel)."""
     from dask.distributed import LocalCluster
 
-    return LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+    if not workers:
+        workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                         dashboard_address=None, silence_logs=logging.ERROR)
 
 
