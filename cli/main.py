@@ -193,8 +193,8 @@ def _sweep_progress(enabled: bool):
         return None
 
     def cb(done, total, failed, elapsed):
-        eta = elapsed / done * (total - done)
-        sys.stderr.write(f"\r\033[Ksweep: {done}/{total} runs, {failed} failed, ETA {eta:5.0f} s")
+        eta = f"ETA {elapsed / done * (total - done):5.0f} s" if done else "starting"
+        sys.stderr.write(f"\r\033[Ksweep: {done}/{total} runs, {failed} failed, {eta}")
         sys.stderr.flush()
         if done == total:
             sys.stderr.write("\r\033[K")

@@ -124,7 +124,8 @@ def run_sweep(problem, out, samples: int | None = None, seed: int | None = None,
     scheduler : ``tcp://host:port`` of a running Dask scheduler, optional
     workers : processes of the local cluster (default: one per core); 0 runs serially in
         this process, without Dask
-    progress : callable(done, total, failed, elapsed_s), optional, after each row
+    progress : callable(done, total, failed, elapsed_s), optional: once before the first run
+        (``done = 0``), then after each row
     plots : write the PNG plots at the end
 
     Returns
@@ -159,6 +160,8 @@ def run_sweep(problem, out, samples: int | None = None, seed: int | None = None,
         if progress:
             progress(counts["done"], len(todo), counts["failed"], time.perf_counter() - t0)
 
+    if progress and todo:
+        progress(0, len(todo), 0, 0.0)
     with RowWriter(out / RUNS_FILE) as writer:
         if todo and workers == 0 and scheduler is None:
             for sample, c in todo:
