@@ -323,9 +323,10 @@ def test_cli_sweep_bad_input_exit_2(tmp_path, args, needle):
     assert not (tmp_path / "c" / RUNS_FILE).exists()
 
 
-def test_cli_interrupted_campaign_keeps_finished_rows_and_resumes(tmp_path):
-    """Ctrl-C on a running campaign (Dask, one local worker): exit 130, the finished rows stay,
-    and the same command completes only what is missing."""
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
+def test_cli_interrupted_campaign_keeps_finished_rows_and_resumes(tmp_path, signame):
+    """Ctrl-C or SIGTERM on a running campaign (Dask, one local worker): exit 130, the finished
+    rows stay, and the same command completes only what is missing."""
     import signal
     import time
 
@@ -338,7 +339,7 @@ def test_cli_interrupted_campaign_keeps_finished_rows_and_resumes(tmp_path):
     deadline = time.monotonic() + 120
     while len(read_rows(out / RUNS_FILE)) < 2 and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.02)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(getattr(signal, signame))
     _, err = proc.communicate(timeout=120)
     kept = len(read_rows(out / RUNS_FILE))
     assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err

@@ -10,10 +10,13 @@ the end of the campaign; rerunning the same command resumes it.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import logging
 import os
+import signal
+import threading
 import time
 import tomllib
 from pathlib import Path
@@ -162,7 +165,7 @@ def run_sweep(problem, out, samples: int | None = None, seed: int | None = None,
 
     if progress and todo:
         progress(0, len(todo), 0, 0.0)
-    with RowWriter(out / RUNS_FILE) as writer:
+    with _terminate_as_interrupt(), RowWriter(out / RUNS_FILE) as writer:
         if todo and workers == 0 and scheduler is None:
             for sample, c in todo:
                 record(writer, run_sample(problem.text, sample, c))
@@ -171,6 +174,26 @@ def run_sweep(problem, out, samples: int | None = None, seed: int | None = None,
     agg = write_reports(out, n, plots=plots)
     return {"problem": problem.name, "samples": n, "seed": seed, "controllers": list(controllers),
             "ran": counts["done"], "skipped": skipped, "out": str(out), "aggregate": agg}
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt():
+    """SIGTERM raises :class:`~uvms_opt.log.RunTerminated` (a ``KeyboardInterrupt``) in the main
+    thread while the campaign runs, so that a termination shuts the cluster down like Ctrl-C."""
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+        yield
+        return
+    from .log import RunTerminated
+
+    def on_term(signum, frame):
+        raise RunTerminated(signum)
+
+    signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _run_on_dask(text: str, todo, scheduler, workers, record) -> None:
