@@ -120,7 +120,8 @@ def run_sweep(problem, out, samples: int | None = None, seed: int | None = None,
 
     Parameters
     ----------
-    problem : Problem with a ``[sweep]`` table
+    problem : Problem with a ``[sweep]`` table, loaded from TOML (each run rebuilds it from
+        ``problem.text``; only the sample's inputs and duration come from elsewhere)
     out : path of the campaign directory (created)
     samples, seed : int, optional (default: the ``[sweep]`` table's)
     controller : a name of :data:`~uvms_opt.scenario.CONTROLLERS` or ``"both"``
@@ -139,6 +140,8 @@ def run_sweep(problem, out, samples: int | None = None, seed: int | None = None,
     controllers = resolve_controllers(controller)
     if problem.sweep is None:
         raise UVMSError(f"{problem.path}: sweep: the problem has no [sweep] table")
+    if not problem.text:  # the runs rebuild the problem from its TOML text
+        raise UVMSError(f"{problem.path}: a sweep needs the problem's TOML text (load it with load_problem)")
     n = problem.sweep.samples if samples is None else int(samples)
     seed = problem.sweep.seed if seed is None else int(seed)
     if n < 1:
