@@ -55,7 +55,8 @@ class Distribution:
 @dataclass(frozen=True)
 class SweepSettings:
     """The ``[sweep]`` table.  Each distribution gives the plant's value per sample; the
-    controller keeps the problem's nominal model and the scenario's current."""
+    controller keeps the problem's nominal model (no scale factors, no payload) and, as in any
+    closed-loop run, is told the current (the drawn one)."""
 
     samples: int = 100  #: default campaign size (``--samples`` overrides)
     seed: int = 0  #: campaign seed (``--seed`` overrides)
