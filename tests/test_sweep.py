@@ -129,6 +129,20 @@ def test_sampling_depends_on_seed_and_index_only(short):
     assert all(0 <= t <= 0.3 for s in big for t in s["failure_times_s"])
 
 
+@pytest.mark.parametrize("low, high", [(-math.inf, math.inf), (0.8, 1.2), (1.05, math.inf), (0.2, 0.95)])
+def test_normal_draw_is_scipys_truncated_normal_quantile(low, high):
+    """The inverse-CDF draw against an independent implementation (scipy.stats.truncnorm)."""
+    from scipy.stats import truncnorm
+
+    from uvms_opt.sweep_settings import Distribution
+
+    d = Distribution("normal", low, high, 1.0, 0.1)
+    u = np.array([1e-6, 0.01, 0.2, 0.5, 0.77, 0.99, 1 - 1e-6])
+    ref = truncnorm.ppf(u, (low - 1.0) / 0.1, (high - 1.0) / 0.1, loc=1.0, scale=0.1)
+    assert np.array([d.draw(x) for x in u]) == pytest.approx(ref, rel=1e-9, abs=1e-9)
+    assert Distribution("uniform", 2.0, 4.0).draw(0.25) == 2.5 and Distribution.constant(3.0).draw(0.9) == 3.0
+
+
 def test_resume_skips_finished_samples(short, tmp_path, monkeypatch):
     calls = []
     real = sw.run_sample
