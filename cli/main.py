@@ -58,6 +58,8 @@ def cmd_bench(args) -> int:
     r["mpc"] = bench.mpc_benchmarks(problem, duration=1.0 if args.quick else 5.0, progress=say)
     if args.plan and problem.plan is not None:
         r["plan"] = bench.plan_benchmarks(problem, progress=say)
+    if args.sweep:
+        r["sweep"] = bench.sweep_benchmarks(problem, progress=say)
     say("done")
     if args.json:
         _print_json(r)
@@ -67,6 +69,8 @@ def cmd_bench(args) -> int:
         print(bench.format_mpc_benchmarks(r["mpc"]))
         if "plan" in r:
             print(bench.format_plan_benchmarks(r["plan"]))
+        if "sweep" in r:
+            print(bench.format_sweep_benchmarks(r["sweep"]))
     return 0
 
 
@@ -286,6 +290,51 @@ def _add_report_and_run(sub) -> None:
     c.add_argument("--out", default=None, help="folder for one MCAP file per controller (default: none)")
     c.add_argument("--json", action="store_true", help="one JSON object with an entry per controller")
     c.set_defaults(func=cmd_compare)
+def _sweep_progress(enabled: bool):
+    """Samples done / total, failures and ETA on stderr when it is a terminal."""
+    if not (enabled and sys.stderr.isatty()):
+        return None
+
+    def cb(done, total, failed, elapsed):
+        eta = f"ETA {elapsed / done * (total - done):5.0f} s" if done else "starting"
+        sys.stderr.write(f"\r\033[Ksweep: {done}/{total} runs, {failed} failed, {eta}")
+        sys.stderr.flush()
+        if done == total:
+            sys.stderr.write("\r\033[K")
+    return cb
+
+
+def cmd_sweep(args) -> int:
+    from uvms_opt import load_problem
+    from uvms_opt.sweep import resolve_controllers, run_sweep
+    from uvms_opt.sweep_results import format_aggregate, json_ready
+
+    resolve_controllers(args.controller)  # before loading anything
+    r = run_sweep(load_problem(args.problem), args.out, samples=args.samples, seed=args.seed,
+                  controller=args.controller, scheduler=args.scheduler, workers=args.workers,
+                  progress=_sweep_progress(not args.json))
+    if args.json:
+        _print_json(json_ready(r))
+    else:
+        print(f"sweep of {r['problem']}: {r['samples']} samples, seed {r['seed']}, ran {r['ran']} "
+              f"(skipped {r['skipped']} already done) -> {r['out']}")
+        print(format_aggregate(r["aggregate"]))
+    return 0
+
+
+def _add_sweep_parser(sub) -> None:
+    w = sub.add_parser("sweep", help="Monte Carlo campaign over the problem's [sweep] table, on Dask (resumable)")
+    w.add_argument("problem", nargs="?", default=None, help="problem (default: the shipped default)")
+    w.add_argument("--samples", type=int, default=None, help="number of samples (default: the [sweep] table's)")
+    w.add_argument("--controller", default="fbl", help="fbl (default), mpc or both")
+    w.add_argument("--seed", type=int, default=None, help="campaign seed (default: the [sweep] table's)")
+    w.add_argument("--scheduler", default=None, help="address of a running Dask scheduler, e.g. tcp://host:8786 "
+                   "(default: a local cluster)")
+    w.add_argument("--workers", type=int, default=None, help="local worker processes (default: one per core; "
+                   "0: serially in this process)")
+    w.add_argument("--out", default="sweep", help="campaign directory (default: sweep); rerun to resume")
+    w.add_argument("--json", action="store_true", help="print the aggregate as one JSON object")
+    w.set_defaults(func=cmd_sweep)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -303,6 +352,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     b.add_argument("--quick", action="store_true", help="short loops (a smoke run; rough figures)")
     b.add_argument("--plan", action="store_true", help="also the planner (N = 50 and 100, fatrop and ipopt; minutes)")
+    b.add_argument("--sweep", action="store_true", help="also sweep throughput with 1 and 2 local Dask workers "
+                   "(8 samples x 1 s; about a minute)")
     b.set_defaults(func=cmd_bench)
     m = sub.add_parser("simulate", help="closed-loop simulation of the problem's scenario, logged to MCAP")
     m.add_argument("problem", nargs="?", default=None, help="problem (default: the shipped default)")
@@ -320,6 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
     pl.set_defaults(func=cmd_plan)
     _add_report_and_run(sub)
+    _add_sweep_parser(sub)
     return p
 
 

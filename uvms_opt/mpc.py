@@ -43,7 +43,6 @@ import numpy as np
 from . import spatial as sp
 from .allocation import configuration_matrix
 from .backend import CASADI as B
-from .backend import NUMPY as NB
 from .compiled import FastFunction, compile_functions
 from .control import Command, _jr_inv_and_bias, _wrap
 

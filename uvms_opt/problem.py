@@ -166,6 +166,7 @@ class Problem:
     allocation: object = None  #: :class:`uvms_opt.scenario.AllocationSettings`
     plan: object = None  #: :class:`uvms_opt.plan_settings.PlanSettings`, or None without ``[plan]``
     mpc: object = None  #: :class:`uvms_opt.mpc_settings.MPCSettings` (defaults without ``[mpc]``)
+    sweep: object = None  #: :class:`uvms_opt.sweep_settings.SweepSettings`, or None without ``[sweep]``
 
     @cached_property
     def model(self):
@@ -317,17 +318,19 @@ def _field_names() -> frozenset:
 
     for cls in (Environment, Vehicle, DH, Cylinder, Joint, Link, Frame, Manipulator, Thruster, Problem,
                 sc.Scenario, sc.ControllerSettings, sc.PIDGains, sc.ReferenceLimits, sc.AllocationSettings,
-                sc.Waypoint, sc.ThrusterFailure):
+                sc.Waypoint, sc.ThrusterFailure, sc.Payload):
         names.update(f.name for f in dataclasses.fields(cls))
     from . import plan_settings as ps
+    from . import sweep_settings as ss
 
     from . import mpc_settings as ms
 
-    for cls in (ps.PlanSettings, ps.KeepOut, ps.EEWaypoint, ms.MPCSettings, ms.MPCWeights):
+    for cls in (ps.PlanSettings, ps.KeepOut, ps.EEWaypoint, ms.MPCSettings, ms.MPCWeights, ss.SweepSettings,
+                ss.Distribution):
         names.update(f.name for f in dataclasses.fields(cls))
     names.update({"initial", "eta", "q", "start", "goal", "bounds", "eta_tolerance", "end_effector",
                   "end_effector_tolerance", "end_effector_rpy", "end_effector_rpy_tolerance", "rest",
-                  "roll_pitch", "manipulability", "t"})
+                  "roll_pitch", "manipulability", "t", "distribution"})
     return frozenset(names)
 
 
@@ -604,5 +607,9 @@ def parse_problem(data: dict, *, file: str = "<dict>", text: str = "") -> Proble
         from .plan_settings import parse_plan
 
         settings["plan"] = parse_plan(top.table("plan"), man.links, settings["scenario"])
+    if top.has("sweep"):
+        from .sweep_settings import parse_sweep
+
+        settings["sweep"] = parse_sweep(top.table("sweep"), settings["scenario"], len(ths))
     top.finish()
     return Problem(name, desc, env, veh, man, ths, path=file, text=text, **settings)
