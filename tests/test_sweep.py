@@ -233,12 +233,13 @@ def test_other_campaign_in_the_same_directory_is_refused(short, serial):
 
 
 def test_unknown_controllers_fail_before_any_work(short, tmp_path):
-    with pytest.raises(UVMSError, match="'mpc' is not available"):
-        sw.run_sweep(short, tmp_path / "x", controller="both", workers=0)
-    with pytest.raises(UVMSError, match="'mpc' is not available"):
-        sw.resolve_controllers("mpc")
+    with pytest.raises(UVMSError, match="'pid' is not available"):
+        sw.run_sweep(short, tmp_path / "x", controller="pid", workers=0)
+    with pytest.raises(UVMSError, match="'pid' is not available"):
+        sw.resolve_controllers("pid")
     assert not (tmp_path / "x").exists()
     assert sw.resolve_controllers("fbl_task") == ("fbl_task",)
+    assert sw.resolve_controllers("both") == ("fbl", "mpc")
 
 
 def test_rows_file_with_other_columns_is_refused(tmp_path):
@@ -324,8 +325,7 @@ def test_cli_sweep_runs_resumes_and_refuses(tmp_path):
 
 
 @pytest.mark.parametrize("args, needle", [
-    (["--controller", "mpc"], "'mpc' is not available"),
-    (["--controller", "both"], "'mpc' is not available"),
+    (["--controller", "pid"], "'pid' is not available"),
     (["single_cylinder"], "has no [sweep] table"),
     (["--samples", "0"], "--samples: need at least 1"),
 ])
@@ -362,3 +362,16 @@ def test_cli_interrupted_campaign_keeps_finished_rows_and_resumes(tmp_path, sign
     assert r.returncode == 0, r.stderr
     assert (json.loads(r.stdout)["ran"], json.loads(r.stdout)["skipped"]) == (6 - kept, kept)
     assert sorted(x["index"] for x in read_rows(out / RUNS_FILE)) == list(range(6))
+
+
+def test_both_controllers_run_every_sample(short, tmp_path):
+    """``controller="both"``: FBL and MPC on each sample's same drawn inputs and seed."""
+    r = sw.run_sweep(short, tmp_path, samples=2, workers=0, controller="both")
+    assert r["ran"] == 4
+    rows = read_rows(tmp_path / RUNS_FILE)
+    by = {(x["index"], x["controller"]): x for x in rows}
+    assert set(by) == {(i, c) for i in (0, 1) for c in ("fbl", "mpc")}
+    for i in (0, 1):
+        f, m = by[(i, "fbl")], by[(i, "mpc")]
+        assert f["status"] == m["status"] == "finished", (f.get("error"), m.get("error"))
+        assert f["seed"] == m["seed"] and f["current_speed_m_s"] == m["current_speed_m_s"]

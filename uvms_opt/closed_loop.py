@@ -120,7 +120,7 @@ class _Metrics:
 
 
 def simulate(problem, controller: str | None = None, duration: float | None = None, out: str | Path | None = None,
-             progress=None, compile: bool = True, plan=None) -> dict:
+             progress=None, compile: bool = True, plan=None, compile_plant: bool | None = None) -> dict:
     """Run the problem's scenario in closed loop and return the summary (JSON-ready dict).
 
     Parameters
@@ -131,6 +131,9 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
     out : path, optional
         MCAP result file; written completely whatever ends the run.
     progress : callable(fraction, text), optional
+    compile : bool
+        Use the compiled C fast paths (controller, plant); ``compile_plant`` (default: the
+        same) overrides it for the plant, whose model differs from run to run in a sweep.
     plan : Plan, optional
         Track this plan (cubic Hermite through its knots) instead of the scenario's waypoints,
         from its start state; the default duration is the plan's horizon plus 2 s.
@@ -152,7 +155,7 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
         nominal.perturbed(1 + sc.added_mass_error, 1 + sc.damping_error, sc.payload)
     cur = current_function(sc)
     sim = Simulator(plant, dt, sc.substeps, current=cur, sigma_c=sc.sigma_c, vortex_shedding=sc.vortex_shedding,
-                    seed=sc.seed, compile=compile)
+                    seed=sc.seed, compile=compile if compile_plant is None else compile_plant)
     failed0 = [i for i, th in enumerate(problem.thrusters) if th.failed]
     alloc = Allocator(problem, solver=problem.allocation.solver, regularization=problem.allocation.regularization,
                       failed=failed0)

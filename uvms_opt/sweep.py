@@ -94,12 +94,15 @@ def run_sample(problem_text: str, sample: dict, controller: str) -> dict:
         from .closed_loop import simulate
 
         problem = _problem_from_text(problem_text)
-        s = simulate(apply_sample(problem, sample), controller=controller, compile=problem.sweep.compile)
+        # the controller's model is the nominal one: its compiled code comes from the cache;
+        # the plant differs per sample and is compiled only if the [sweep] asks for it
+        s = simulate(apply_sample(problem, sample), controller=controller, compile=True,
+                     compile_plant=problem.sweep.compile)
     except Exception as e:  # a failed run is a result of the campaign, not the end of it
         return failed_row(sample, controller, e, time.perf_counter() - t0)
     row = sample_row(sample, controller)
     row.update({m: s[m] for m in METRICS}, status="finished", error="", simulated_s=s["simulated_s"],
-               wall_time_s=time.perf_counter() - t0)
+               wall_time_s=time.perf_counter() - t0, solver_step_ms_median=s["solver_step_ms_median"])
     return row
 
 

@@ -35,9 +35,9 @@ INPUT_COLUMNS = ("index", "controller", "seed", "duration_s", "current_speed_m_s
 #: closed-loop summary metrics kept per run (all "smaller is better": the worst is the maximum)
 METRICS = ("rms_position_error_m", "rms_attitude_error_rad", "rms_joint_error_rad", "rms_end_effector_error_m",
            "max_end_effector_error_m", "max_thrust_N", "thrust_saturation_fraction", "residual_wrench_max",
-           "thruster_energy_J")
+           "thruster_energy_J", "failed_steps")
 #: wall-clock figures: not reproducible from run to run
-TIMING_COLUMNS = ("wall_time_s",)
+TIMING_COLUMNS = ("wall_time_s", "solver_step_ms_median")
 COLUMNS = INPUT_COLUMNS + ("status", "error") + METRICS + ("simulated_s",) + TIMING_COLUMNS
 _INTEGER = {"index", "seed"}
 _TEXT = {"controller", "status", "error", "failed_thrusters", "failure_times_s"}
