@@ -346,3 +346,26 @@ def test_cli_compare_json_has_one_entry_per_controller_on_the_same_scenario(tmp_
     r = subprocess.run([str(exe), "compare", "--controllers", "fbl", "pid"], capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 2 and "pid" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.slow
+def test_converged_sqp_and_ipopt_reach_the_same_optimum(problem):
+    """Converged mode on one OCP (away from the reference, N = 5, the damping's |v| smoothed
+    as the NLP path does): the Gauss-Newton SQP with the condensed QP against ipopt with the
+    exact Hessian on CasADi's NLP of the same transcription."""
+    from uvms_opt.mpc import NLP_ABS_EPS
+
+    sc = problem.scenario
+    x0 = np.r_[sc.initial_eta, sc.initial_q, np.zeros(10)]
+    x0[0] += 0.05
+    x0[6] += 0.05
+    out = {}
+    for solver in ("sqp", "ipopt"):
+        c = controller(problem, horizon=5, mode="converged", solver=solver, tolerance=1e-10, max_iterations=200)
+        c = MPCController(problem, problem.model.smoothed(NLP_ABS_EPS), c.s, c.dt, c.preview, current=sc.current)
+        u0 = c.solve(1.0, x0).copy()
+        assert not c.stats.failed[-1]
+        out[solver] = (u0, c.stats.cost[-1], c.U.copy())
+    (u_s, J_s, U_s), (u_i, J_i, U_i) = out["sqp"], out["ipopt"]
+    assert J_s == pytest.approx(J_i, rel=1e-7)
+    assert np.abs(U_s - U_i).max() < 1e-4 * np.abs(U_i).max()

@@ -34,6 +34,7 @@ shifted by one period, applies its first control and is counted (``failed_steps`
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -225,6 +226,8 @@ class MPCController:
         self.w_term = np.sqrt(np.r_[w.terminal * state_w, np.zeros(self.nu)])
         self.nr = len(self.w_stage)
         ode_jac, ode, residual = _stage_functions(model, self.Bmat, self.n_thr, self.u_scale)
+        self._sx = {"ode": ode, "residual": residual}
+        self._nlp = None
         if compile:
             fns, self.compiled, _ = compile_functions([ode_jac, ode, residual], "uvms_mpc_stage")
             ode_jac, ode, residual = fns["mpc_ode_jac"], fns["mpc_ode"], fns["mpc_residual"]
@@ -309,6 +312,15 @@ class MPCController:
         iters, ok, cost = 0, True, math.nan
         max_it = 1 if self.s.mode == "rti" else self.s.max_iterations
         X, U = self.X.copy(), self.U.copy()
+        if self.s.solver != "sqp":
+            if self._nlp is None:
+                self._nlp = _NLPSolver(self)
+            if self.fail_next > 0:
+                self.fail_next -= 1
+                ok = False
+            else:
+                ok, X, U, iters, cost = self._nlp.solve(self._x0, X, U, P, V, A)
+            max_it = 0
         while iters < max_it:
             iters += 1
             step = self._sqp_step(X, U, x0)
@@ -322,8 +334,8 @@ class MPCController:
                 break
         if ok:
             self.X, self.U = X, U
-        else:  # keep the shifted previous solution (already in self.X, self.U)
-            self.active = None
+        elif self._nlp is not None:  # keep the shifted previous solution (already in self.X, self.U)
+            self._nlp.lam = None
         self.U = np.clip(self.U, self.lb_u, self.ub_u)
         self.stats.solve_time_s.append(time.perf_counter() - t0)
         self.stats.iterations.append(iters)
@@ -526,6 +538,106 @@ class MPCController:
     def _ode1(self, x, u):
         tau = np.concatenate([self.Bmat @ u[:self.n_thr], u[self.n_thr:]])
         return np.asarray(self.model.state_derivative(x, tau, self.current), float).ravel()
+
+
+#: m/s, the smoothing of |v| in the damping of the fatrop / ipopt path (see UVMSModel)
+NLP_ABS_EPS = 1e-3
+#: interior-point iterations allowed per solve at least (``max_iterations`` counts SQP steps)
+NLP_MIN_ITERATIONS = 100
+
+
+class _NLPSolver:
+    """The same OCP as one CasADi NLP, solved to convergence by fatrop or ipopt (exact
+    Hessian, SX expanded, the damping's ``|v|`` smoothed by ``NLP_ABS_EPS`` unless the
+    controller's model already is): variables in stage order ``x0, u0, x1, ..., xN`` with each stage's
+    gap and path constraints in that stage (fatrop's structure detection).  Built once; every
+    solve is warm-started from the shifted previous primal and dual solution."""
+
+    def __init__(self, mpc):
+        self.mpc = m = mpc
+        N, nx, nu, n6 = m.N, m.nx, m.nu, 6 + m.n
+        s = m.s
+        opti = ca.Opti()
+        X, U = [opti.variable(nx)], []
+        for _ in range(N):
+            U.append(opti.variable(nu))
+            X.append(opti.variable(nx))
+        self.x0 = opti.parameter(nx)
+        self.P, self.V, self.A = (opti.parameter(n6, N + 1) for _ in range(3))
+        ode, res = m._sx["ode"], m._sx["residual"]
+        if m.model.abs_eps == 0:
+            # an interior point with the exact Hessian stalls on |v| v (once differentiable):
+            # smooth it (1e-3 m/s, as the planner does)
+            _, ode, res = _stage_functions(m.model.smoothed(NLP_ABS_EPS), m.Bmat, m.n_thr, m.u_scale)
+        cur = ca.DM(m.current)
+        hs = m.h / s.integrator_steps
+
+        def F(x, u):
+            for _ in range(s.integrator_steps):
+                k1 = ode(x, u, cur)
+                k2 = ode(x + hs / 2 * k1, u, cur)
+                k3 = ode(x + hs / 2 * k2, u, cur)
+                k4 = ode(x + hs * k3, u, cur)
+                x = x + hs / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            return x
+
+        J = 0
+        for k in range(N):
+            J += 0.5 * ca.sumsqr(res(X[k], U[k], self.P[:, k], self.V[:, k], self.A[:, k], cur, ca.DM(m.w_stage))[0])
+            opti.subject_to(X[k + 1] == F(X[k], U[k]))  # the gap first, then the stage's path constraints
+            if k == 0:
+                opti.subject_to(X[0] - self.x0 == 0)
+            opti.subject_to(opti.bounded(ca.DM(m.lb_u), U[k], ca.DM(m.ub_u)))
+            if k > 0 and len(m.sel):
+                opti.subject_to(opti.bounded(ca.DM(m.lb_x), X[k][m.sel.tolist()], ca.DM(m.ub_x)))
+        J += 0.5 * ca.sumsqr(res(X[N], U[N - 1], self.P[:, N], self.V[:, N], self.A[:, N], cur, ca.DM(m.w_term))[0])
+        if len(m.sel):
+            opti.subject_to(opti.bounded(ca.DM(m.lb_x), X[N][m.sel.tolist()], ca.DM(m.ub_x)))
+        opti.minimize(J)
+        tol = s.tolerance
+        it = max(s.max_iterations, NLP_MIN_ITERATIONS)
+        if s.solver == "fatrop":
+            opts = {"expand": True, "structure_detection": "auto", "print_time": False,
+                    "fatrop": {"print_level": int(os.environ.get("UVMS_OPT_FATROP_PRINT", "0")), "tol": tol, "max_iter": it}}
+        else:
+            opts = {"expand": True, "print_time": False,
+                    "ipopt": {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": it}}
+        opti.solver(s.solver, opts)
+        self.opti, self.X, self.U, self.J = opti, X, U, J
+        self.lam = None
+        self.bounds = (m.lb_u, m.ub_u)
+
+    def solve(self, x0, X, U, P, V, A):
+        """``(ok, X, U, iterations, cost)`` from the guess ``(X, U)``."""
+        opti, m = self.opti, self.mpc
+        lb, ub = m.lb_u, m.ub_u
+        if (lb != self.bounds[0]).any() or (ub != self.bounds[1]).any():  # a thruster failed: rebuild
+            self.__init__(m)
+            opti = self.opti
+        opti.set_value(self.x0, x0)
+        opti.set_value(self.P, P.T)
+        opti.set_value(self.V, V.T)
+        opti.set_value(self.A, A.T)
+        X = X.copy()
+        X[0] = x0
+        for k in range(m.N + 1):
+            opti.set_initial(self.X[k], X[k])
+            if k < m.N:
+                opti.set_initial(self.U[k], np.clip(U[k], lb, ub))
+        opti.set_initial(opti.lam_g, self.lam if self.lam is not None else np.zeros(opti.ng))
+        try:
+            sol = opti.solve_limited()
+            st = opti.stats()
+            val = sol.value
+        except RuntimeError:
+            return False, X, U, 0, math.nan
+        ok = bool(st.get("success"))
+        iters = int(st.get("iter_count", 0))
+        Xn = np.array([np.asarray(val(x)).ravel() for x in self.X])
+        Un = np.array([np.asarray(val(u)).ravel() for u in self.U])
+        if ok:
+            self.lam = np.asarray(val(opti.lam_g)).ravel()
+        return ok, Xn, Un, iters, float(val(self.J))
 
 
 def _eta_dot(eta, nu):
