@@ -325,6 +325,7 @@ def test_screened_state_constraints_give_the_full_qp_step(problem):
     assert rows < rows_all
     assert np.max(X[1:, 6] + dX[1:, 6]) == pytest.approx(0.05, abs=1e-7)  # the limit is active
     assert np.abs(dU - dU_all).max() < 1e-6 * (1 + np.abs(dU_all).max())
+    assert np.abs(dX - dX_all).max() < 1e-6 * (1 + np.abs(dX_all).max())
 
 
 def test_cli_compare_json_has_one_entry_per_controller_on_the_same_scenario(tmp_path):
@@ -369,3 +370,4 @@ def test_converged_sqp_and_ipopt_reach_the_same_optimum(problem):
     (u_s, J_s, U_s), (u_i, J_i, U_i) = out["sqp"], out["ipopt"]
     assert J_s == pytest.approx(J_i, rel=1e-7)
     assert np.abs(U_s - U_i).max() < 1e-4 * np.abs(U_i).max()
+    assert np.array_equal(u_s, U_s[0]) and np.array_equal(u_i, U_i[0])
