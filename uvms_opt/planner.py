@@ -19,8 +19,8 @@ warm re-solves (primal and dual).
 Status: experimental.  The transcription is verified (see ``tests/test_planner.py``) and
 fatrop converges on the default problem, but convergence is slow (the Hessian of the
 Lagrangian has persistent negative curvature, ipopt regularises it every iteration) and
-each iteration costs ~0.2 s with the expanded SX functions interpreted; fatrop and ipopt can
-end in different local optima.  Not yet wired to the command line.
+each iteration costs ~0.1 s with the expanded SX functions interpreted (``uvms-opt bench
+--plan``).  Used by ``uvms-opt plan`` and ``uvms-opt run``.
 """
 from __future__ import annotations
 
