@@ -292,8 +292,9 @@ def test_vehicle_box_is_validated(box, reason):
 
 
 def test_fast_tf_text_is_the_encoders_message(tmp_path):
-    """Scene.write formats /tf from a template; it must read back as tf_message's dict, and a
-    non-finite state falls back to the encoder."""
+    """Scene.write formats /tf from a template filled by the compiled frame tree; it must read
+    back as tf_message's dict (the same frames and stamps; numbers to rounding, quaternions up
+    to sign), and a non-finite state falls back to the encoder."""
     from uvms_opt.log import RunLog
 
     p = uvms_opt.load_problem()
@@ -307,5 +308,33 @@ def test_fast_tf_text_is_the_encoders_message(tmp_path):
             scene.write(0.25 * k, q, eta)
     msgs = [msg for *_, msg in _mcap_messages(out, ["/tf"])]
     for k, ((q, eta), msg) in enumerate(zip(states[:-1], msgs)):
-        assert msg == json.loads(json.dumps(fx.tf_message(p.model, 0.25 * k, q, eta)))
+        ref = json.loads(json.dumps(fx.tf_message(p.model, 0.25 * k, q, eta)))
+        assert len(msg["transforms"]) == len(ref["transforms"])
+        for a, b in zip(msg["transforms"], ref["transforms"]):
+            assert (a["timestamp"], a["parent_frame_id"], a["child_frame_id"]) == \
+                (b["timestamp"], b["parent_frame_id"], b["child_frame_id"])
+            assert all(abs(a["translation"][c] - b["translation"][c]) < 1e-12 for c in "xyz")
+            qa, qb = (np.array([t["rotation"][c] for c in "xyzw"]) for t in (a, b))
+            assert min(np.abs(qa - qb).max(), np.abs(qa + qb).max()) < 1e-12
     assert msgs[-1]["transforms"][3]["rotation"]["w"] is None  # NaN joint: written as null
+
+
+def test_compiled_frame_tree_equals_the_numpy_transforms():
+    """The compiled /tf values (what Scene.write logs) against frame_transforms + quaternion:
+    translations exactly, rotations up to the quaternion's sign (q and -q are one rotation;
+    the sign can differ where w is zero to rounding)."""
+    from uvms_opt import foxglove as fx
+
+    m = uvms_opt.load_problem().model
+    tree = fx._tree_function(m)
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        q, eta = rng.uniform(-3, 3, m.n_joints), np.r_[rng.normal(size=3), rng.uniform(-3, 3, 3)]
+        tree.inputs[0][:], tree.inputs[1][:] = q, eta
+        tree.eval()
+        v = tree.outputs[0].reshape(-1, 7)
+        ref = np.array([list(p) + [fx.quaternion(R)[k] for k in "xyzw"] for _, _, R, p in fx.frame_transforms(m, q, eta)])
+        assert np.abs(v[:, :3] - ref[:, :3]).max() < 1e-12
+        dq = np.minimum(np.abs(v[:, 3:] - ref[:, 3:]).max(axis=1), np.abs(v[:, 3:] + ref[:, 3:]).max(axis=1))
+        assert dq.max() < 1e-12
+        assert np.allclose(np.linalg.norm(v[:, 3:], axis=1), 1.0, atol=1e-12)

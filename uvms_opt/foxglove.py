@@ -116,8 +116,13 @@ def frame_transforms(model, q, eta) -> list[tuple[str, str, np.ndarray, np.ndarr
         ``link_N -> end_effector``.
     """
     q, eta = np.asarray(q, float), np.asarray(eta, float)
+    return _transforms(NUMPY, model, q, eta)
+
+
+def _transforms(B, model, q, eta):
+    """:func:`frame_transforms` with the operations of backend ``B`` (numpy or CasADi SX)."""
     out = [(WORLD, NED, _R_WORLD_NED, np.zeros(3)),
-           (NED, VEHICLE, sp.rpy_matrix(NUMPY, eta[3], eta[4], eta[5]), eta[0:3])]
+           (NED, VEHICLE, sp.rpy_matrix(B, eta[3], eta[4], eta[5]), eta[0:3])]
     poses = model.link_poses(q)  # body frame: base {0}, then {1}..{N}
     names = [ARM_BASE] + link_frames(model.n_joints)
     out.append((VEHICLE, ARM_BASE, poses[0][0], poses[0][1]))
@@ -126,6 +131,54 @@ def frame_transforms(model, q, eta) -> list[tuple[str, str, np.ndarray, np.ndarr
         out.append((names[k - 1], names[k], Rp.T @ Rc, Rp.T @ (pc - pp)))
     out.append((names[-1], END_EFFECTOR, model.ee_R, model.ee_p))
     return out
+
+
+def _quaternion_sx(R):
+    """:func:`quaternion` in CasADi SX (the same branch choice, as ``if_else``): [x, y, z, w]."""
+    import casadi as ca
+
+    a, b, c, d, e, f, g, h, i = (R[r, k] for r in range(3) for k in range(3))
+    t = a + e + i
+    root = [2.0 * ca.sqrt(ca.fmax(1.0 + v, 1e-300)) for v in (t, a - e - i, -a + e - i, -a - e + i)]
+    cands = [(root[0] / 4, (h - f) / root[0], (c - g) / root[0], (d - b) / root[0]),
+             ((h - f) / root[1], root[1] / 4, (b + d) / root[1], (c + g) / root[1]),
+             ((c - g) / root[2], (b + d) / root[2], root[2] / 4, (f + h) / root[2]),
+             ((d - b) / root[3], (c + g) / root[3], (f + h) / root[3], root[3] / 4)]
+    diag = (t, a, e, i)
+    # Python's max() picks the first of equal maxima: k wins if it beats all before it strictly
+    pick = [None] * 4
+    for k in range(4):
+        cond = 1
+        for j in range(4):
+            if j < k:
+                cond = ca.logic_and(cond, diag[k] > diag[j])
+            elif j > k:
+                cond = ca.logic_and(cond, diag[k] >= diag[j])
+        pick[k] = cond
+    w, x, y, z = (pick[0] * cands[0][m] + pick[1] * cands[1][m] + pick[2] * cands[2][m] + pick[3] * cands[3][m]
+                  for m in range(4))
+    sgn = ca.if_else(w < 0, -1.0, 1.0)
+    return ca.vertcat(sgn * x, sgn * y, sgn * z, sgn * w)
+
+
+def _tree_function(model):
+    """A compiled function ``(q, eta) -> values`` (7 per transform: translation x y z, then
+    rotation x y z w) of the frame tree, cached like the model's fast paths; None if the
+    model's functions cannot be built."""
+    import casadi as ca
+
+    from .backend import CASADI
+    from .compiled import FastFunction, compile_functions
+
+    q, eta = ca.SX.sym("q", model.n_joints), ca.SX.sym("eta", 6)
+    vals = []
+    for _, _, R, p in _transforms(CASADI, model, q, eta):
+        R = ca.SX(ca.DM(R)) if isinstance(R, np.ndarray) else R
+        p = ca.SX(ca.DM(p)) if isinstance(p, np.ndarray) else p
+        vals += [p, _quaternion_sx(R)]
+    f = ca.Function("foxglove_tree", [q, eta], [ca.densify(ca.vertcat(*vals))])
+    fns, _, _ = compile_functions([f], "uvms_foxglove_tree")
+    return FastFunction(fns["foxglove_tree"])
 
 
 def stamp(t: float) -> dict:
@@ -206,6 +259,7 @@ class Scene:
         self.problem, self.model = problem, problem.model
         self._ch = {topic: log.channel(topic, name, schema_bytes(name)) for topic, name in TOPICS.items()}
         self._tf_format = self._template(self.model)
+        self._tree = _tree_function(self.model)
 
     def static(self, t: float, vehicle_path, end_effector_path=None, goals=()) -> None:
         """Write the robot's geometry and the paths, once (at the start, time ``t`` s).
@@ -242,10 +296,12 @@ class Scene:
             return
         ts = stamp(t)
         sec, nsec = ts["sec"], ts["nsec"]
+        tree = self._tree
+        tree.inputs[0][:], tree.inputs[1][:] = q, eta
+        tree.eval()
         vals = []
-        for _, _, R, p in frame_transforms(self.model, q, eta):
-            r = quaternion(R)
-            vals += (sec, nsec, *np.asarray(p, float).tolist(), r["x"], r["y"], r["z"], r["w"])
+        for k, v in enumerate(tree.outputs[0].reshape(-1, 7).tolist()):
+            vals += (sec, nsec, *v)
         self._ch["/tf"].write_encoded(t, (self._tf_format % tuple(vals)).encode())
 
     @staticmethod
