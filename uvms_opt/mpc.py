@@ -164,6 +164,97 @@ def _stage_functions(model, Bmat, n_thr, u_scale):
     return ode_jac, ode, residual
 
 
+def condense(Aa, Bb, d, r, Jx, Ju, dx0):
+    """The Gauss-Newton QP of a multiple-shooting least-squares OCP condensed onto the
+    controls: ``min 1/2 dU^T H dU + g^T dU`` for ``min 1/2 sum_k |r_k + Jx_k dx_k + Ju_k du_k|^2``
+    (k = 0..N; ``Ju_N`` unused) subject to ``dx_k+1 = A_k dx_k + B_k du_k + d_k``, ``dx_0 = dx0``.
+
+    Returns ``(H, g, Xs, c)`` with the predicted state deviations ``dx_k = Xs[k] dU + c[k]``.
+    Block recursions, O(N^2): ``W_k = Q_k + A_k^T W_k+1 A_k``, adjoint
+    ``lam_k = Q_k c_k + q_k + A_k^T lam_k+1``, ``H_jj = B_j^T W_j+1 B_j + R_j``,
+    ``H_ij = Xs[j]_i^T (A_j^T W_j+1 B_j + S_j)`` (i < j), ``g_j = B_j^T lam_j+1 + S_j^T c_j + q_u,j``.
+    """
+    N, nx, nu = Bb.shape[0], Bb.shape[1], Bb.shape[2]
+    Q = np.einsum("kri,krj->kij", Jx, Jx)
+    Sx = np.einsum("kri,krj->kij", Jx, Ju)
+    Ru = np.einsum("kri,krj->kij", Ju, Ju)
+    qx = np.einsum("kri,kr->ki", Jx, r)
+    qu = np.einsum("kri,kr->ki", Ju, r)
+    c = np.zeros((N + 1, nx))
+    c[0] = dx0
+    Xs = np.zeros((N + 1, nx, N * nu))
+    for k in range(N):
+        c[k + 1] = Aa[k] @ c[k] + d[k]
+        if k:
+            Xs[k + 1, :, :k * nu] = Aa[k] @ Xs[k, :, :k * nu]
+        Xs[k + 1, :, k * nu:(k + 1) * nu] = Bb[k]
+    H = np.zeros((N * nu, N * nu))
+    g = np.zeros(N * nu)
+    W = Q[N]
+    lam = Q[N] @ c[N] + qx[N]
+    for j in range(N - 1, -1, -1):
+        WB = W @ Bb[j]
+        blk = slice(j * nu, (j + 1) * nu)
+        H[blk, blk] = Bb[j].T @ WB + Ru[j]
+        g[blk] = Bb[j].T @ lam + Sx[j].T @ c[j] + qu[j]
+        if j:
+            cross = Aa[j].T @ WB + Sx[j]
+            H[:j * nu, blk] = Xs[j, :, :j * nu].T @ cross
+            H[blk, :j * nu] = H[:j * nu, blk].T
+            lam = Q[j] @ c[j] + qx[j] + Aa[j].T @ lam
+            W = Q[j] + Aa[j].T @ W @ Aa[j]
+    return H, g, Xs, c
+
+
+def rk4_sensitivities(ode_jac, X, U, h: float, steps: int):
+    """``x_next`` (N, nx) of every shooting interval (``steps`` RK4 steps over ``h`` s, the
+    control held) and the exact Jacobians A (N, nx, nx), B (N, nx, nu) of that map.
+
+    ``ode_jac`` is a mapped :class:`~uvms_opt.compiled.FastFunction` ``(x, u, ...) -> (x_dot,
+    [dx_dot/dx, dx_dot/du])`` over the N intervals, its other inputs already set."""
+    N, nx = X.shape
+    nu = U.shape[1]
+    dt = h / steps
+    f = ode_jac
+    f.inputs[1][:] = U
+    x = X.copy()
+    S = np.zeros((N, nx, nx + nu))
+    S[:, :, :nx] = np.eye(nx)
+    for _ in range(steps):
+        acc_x, acc_S = np.zeros_like(x), np.zeros_like(S)
+        kx, kS = None, None
+        for c, wgt in ((0.0, 1.0), (0.5, 2.0), (0.5, 2.0), (1.0, 1.0)):
+            xs = x if kx is None else x + c * dt * kx
+            Ss = S if kS is None else S + c * dt * kS
+            f.inputs[0][:] = xs
+            f.eval()
+            kx = f.outputs[0].copy()
+            J = f.outputs[1].reshape(N, nx + nu, nx).transpose(0, 2, 1)
+            kS = np.matmul(J[:, :, :nx], Ss)
+            kS[:, :, nx:] += J[:, :, nx:]
+            acc_x += wgt * kx
+            acc_S += wgt * kS
+        x = x + dt / 6 * acc_x
+        S = S + dt / 6 * acc_S
+    return x, S[:, :, :nx], S[:, :, nx:]
+
+
+def rk4_map(ode, X, U, h: float, steps: int):
+    """``x_next`` (N, nx) of every interval with a mapped ``ode(x, u, ...) -> x_dot``."""
+    dt = h / steps
+    ode.inputs[1][:] = U
+    x = X.copy()
+    for _ in range(steps):
+        acc, k = np.zeros_like(x), None
+        for c, wgt in ((0.0, 1.0), (0.5, 2.0), (0.5, 2.0), (1.0, 1.0)):
+            ode.inputs[0][:] = x if k is None else x + c * dt * k
+            ode.eval()
+            k = ode.outputs[0].copy()
+            acc += wgt * k
+        x = x + dt / 6 * acc
+    return x
+
+
 class MPCController:
     """Nonlinear MPC with the step contract of the feedback-linearisation controller.
 
@@ -430,42 +521,8 @@ class MPCController:
         return {"A": A, "B": Bb, "d": xn - X[1:], "r": r, "Jx": Jx, "Ju": Ju, "cost": 0.5 * float(np.sum(r * r))}
 
     def condense(self, lin, dx0):
-        """The Gauss-Newton QP on the controls: ``min 1/2 dU^T H dU + g^T dU`` with the predicted
-        state deviations ``dx_k = Xs[k] dU + c[k]`` (``dx_0 = dx0``).  Block recursions, O(N^2):
-        ``W_k = Q_k + A_k^T W_k+1 A_k``, adjoint ``lam_k = Q_k c_k + q_k + A_k^T lam_k+1``,
-        ``H_jj = B_j^T W_j+1 B_j + R_j``, ``H_ij = Xs[j]_i^T (A_j^T W_j+1 B_j + S_j)`` (i < j),
-        ``g_j = B_j^T lam_j+1 + S_j^T c_j + q_u,j``."""
-        N, nx, nu = self.N, self.nx, self.nu
-        Aa, Bb, d, r, Jx, Ju = lin["A"], lin["B"], lin["d"], lin["r"], lin["Jx"], lin["Ju"]
-        Q = np.einsum("kri,krj->kij", Jx, Jx)
-        Sx = np.einsum("kri,krj->kij", Jx, Ju)
-        Ru = np.einsum("kri,krj->kij", Ju, Ju)
-        qx = np.einsum("kri,kr->ki", Jx, r)
-        qu = np.einsum("kri,kr->ki", Ju, r)
-        c = np.zeros((N + 1, nx))
-        c[0] = dx0
-        Xs = np.zeros((N + 1, nx, N * nu))
-        for k in range(N):
-            c[k + 1] = Aa[k] @ c[k] + d[k]
-            if k:
-                Xs[k + 1, :, :k * nu] = Aa[k] @ Xs[k, :, :k * nu]
-            Xs[k + 1, :, k * nu:(k + 1) * nu] = Bb[k]
-        H = np.zeros((N * nu, N * nu))
-        g = np.zeros(N * nu)
-        W = Q[N]
-        lam = Q[N] @ c[N] + qx[N]
-        for j in range(N - 1, -1, -1):
-            WB = W @ Bb[j]
-            blk = slice(j * nu, (j + 1) * nu)
-            H[blk, blk] = Bb[j].T @ WB + Ru[j]
-            g[blk] = Bb[j].T @ lam + Sx[j].T @ c[j] + qu[j]
-            if j:
-                cross = Aa[j].T @ WB + Sx[j]
-                H[:j * nu, blk] = Xs[j, :, :j * nu].T @ cross
-                H[blk, :j * nu] = H[:j * nu, blk].T
-                lam = Q[j] @ c[j] + qx[j] + Aa[j].T @ lam
-                W = Q[j] + Aa[j].T @ W @ Aa[j]
-        return H, g, Xs, c
+        """See :func:`condense` (``lin`` from :meth:`linearize`)."""
+        return condense(lin["A"], lin["B"], lin["d"], lin["r"], lin["Jx"], lin["Ju"], dx0)
 
     def _qp(self, H, g, Ac, lb, ub, lbA, ubA):
         if self.s.qp_solver == "daqp":
@@ -490,31 +547,7 @@ class MPCController:
 
     def _rk4_sensitivities(self, X, U):
         """``x_next`` (N, nx) of every interval and its Jacobians A (N, nx, nx), B (N, nx, nu)."""
-        N, nx, nu = self.N, self.nx, self.nu
-        m = self.s.integrator_steps
-        dt = self.h / m
-        f = self._ode_jac
-        f.inputs[1][:] = U
-        x = X.copy()
-        S = np.zeros((N, nx, nx + nu))
-        S[:, :, :nx] = np.eye(nx)
-        for _ in range(m):
-            acc_x, acc_S = np.zeros_like(x), np.zeros_like(S)
-            kx, kS = None, None
-            for c, wgt in ((0.0, 1.0), (0.5, 2.0), (0.5, 2.0), (1.0, 1.0)):
-                xs = x if kx is None else x + c * dt * kx
-                Ss = S if kS is None else S + c * dt * kS
-                f.inputs[0][:] = xs
-                f.eval()
-                kx = f.outputs[0].copy()
-                J = f.outputs[1].reshape(N, nx + nu, nx).transpose(0, 2, 1)
-                kS = np.matmul(J[:, :, :nx], Ss)
-                kS[:, :, nx:] += J[:, :, nx:]
-                acc_x += wgt * kx
-                acc_S += wgt * kS
-            x = x + dt / 6 * acc_x
-            S = S + dt / 6 * acc_S
-        return x, S[:, :, :nx], S[:, :, nx:]
+        return rk4_sensitivities(self._ode_jac, X, U, self.h, self.s.integrator_steps)
 
     def rollout(self, x0, U):
         """States (N+1, nx) from ``x0`` under the controls ``U`` (N, nu) with the MPC's own

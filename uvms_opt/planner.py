@@ -257,7 +257,7 @@ class Planner:
 
     # ------------------------------------------------------------------ NLP
     def _build_nlp(self):
-        s, n, N = self.s, self.n, self.s.knots
+        s, N = self.s, self.s.knots
         opti = ca.Opti()
         self.opti = opti
         nw = self.d * self.nphys if self.collocation else 0
@@ -268,10 +268,6 @@ class Planner:
         self.X, self.U = X, U
         self.x0 = opti.parameter(self.nphys)
         self.groups = []  # (name, expression, lower, upper) for the violation report
-        links = self.problem.manipulator.links
-        q_lo, q_hi = np.array([lk.joint.lower for lk in links]), np.array([lk.joint.upper for lk in links])
-        qd_max = np.array([lk.joint.max_velocity for lk in links])
-        rp = s.roll_pitch_limit
 
         def con(name, expr, lo, hi):
             lo = np.broadcast_to(np.asarray(lo, float), (expr.numel(),)) if np.ndim(lo) == 0 else np.asarray(lo, float)
@@ -283,24 +279,10 @@ class Planner:
             self.groups.append((name, expr, lo, hi))
 
         def path(k, x):
-            con(f"joint position (knot {k})", x[6:6 + n], q_lo, q_hi)
-            con(f"joint velocity (knot {k})", x[12 + n:12 + 2 * n], -qd_max, qd_max)
-            con(f"depth (knot {k})", x[2], s.depth[0], s.depth[1])
-            con(f"roll and pitch (knot {k})", x[3:5], -rp, rp)
-            if s.manipulability_min > 0 and n <= 6:
-                con(f"manipulability (knot {k})", self.manip(x[:self.nphys]), s.manipulability_min**2, np.inf)
-            for j, ko in enumerate(s.keep_out):
-                d = self.points(x[:self.nphys]) - ca.DM(ko.center)
-                dist2 = ca.sum1(d * d).T
-                con(f"keep-out {j} (knot {k})", dist2, (ko.radius + self.point_radii) ** 2, np.inf)
+            for label, expr, lo, hi in self.path_constraints(x[:self.nphys]):
+                con(f"{label} (knot {k})", expr, lo, hi)
 
-        wp_knots = {}
-        for w in s.waypoints:
-            k = int(round(w.t / s.horizon * N))
-            if k in wp_knots:
-                raise ValueError(f"plan.waypoints: waypoints at {wp_knots[k].t:g} s and {w.t:g} s fall on the same "
-                                 f"knot ({N} knots over {s.horizon:g} s)")
-            wp_knots[k] = w
+        wp_knots = self.waypoint_knots()
         J = 0
         for k in range(N):
             h = (X[k][-1] if s.free_time else s.horizon) / N
@@ -322,28 +304,14 @@ class Planner:
                 path(k, X[k])
             con(f"thrust and joint torque (interval {k})", uk, self.lb_u, self.ub_u)
             if k in wp_knots:
-                w = wp_knots[k]
-                pe, _ = self.ee(X[k][:self.nphys])
-                con(f"end-effector waypoint at {w.t:g} s", ca.sumsqr(pe - ca.DM(w.position)), 0.0, w.tolerance**2)
+                con(*self.waypoint_constraint(X[k][:self.nphys], wp_knots[k]))
             J = J + self.L(X[k][:self.nphys], uk, h)
         xN = X[N][:self.nphys]
         path(N, X[N])
         if N in wp_knots:
-            w = wp_knots[N]
-            pe, _ = self.ee(xN)
-            con(f"end-effector waypoint at {w.t:g} s", ca.sumsqr(pe - ca.DM(w.position)), 0.0, w.tolerance**2)
-        if s.goal_eta is not None:
-            con("goal vehicle pose", xN[0:6] - ca.DM(s.goal_eta), -s.goal_eta_tolerance, s.goal_eta_tolerance)
-        pe, Re = self.ee(xN)
-        if s.goal_end_effector is not None:
-            con("goal end-effector position", ca.sumsqr(pe - ca.DM(s.goal_end_effector)), 0.0,
-                s.goal_end_effector_tolerance**2)
-        if s.goal_rpy is not None:
-            Rg = ca.DM(sp.rpy_matrix(NB, *s.goal_rpy))
-            cos_err = (ca.trace(Rg.T @ ca.reshape(Re, 3, 3)) - 1) / 2
-            con("goal end-effector orientation", cos_err, math.cos(s.goal_rpy_tolerance), 1.0)
-        if s.rest_at_goal:
-            con("rest at the goal", xN[6 + n:], 0.0, 0.0)
+            con(*self.waypoint_constraint(xN, wp_knots[N]))
+        for c in self.terminal_constraints(xN):
+            con(*c)
         if s.free_time:
             J = J + self.weights["time"] * X[N][-1]
         opti.minimize(J)
@@ -357,6 +325,62 @@ class Planner:
                     "ipopt": {"print_level": 5 if self.verbose else 0, "sb": "yes", "tol": s.tolerance, "max_iter": s.max_iterations,
                               "acceptable_iter": 0}}
         opti.solver(s.solver, opts)
+
+    # ------------------------------------------------------------------ constraints
+    def path_constraints(self, x):
+        """``[(label, expr, lower, upper)]`` imposed at every knot after the start on the
+        physical state ``x`` (SX or MX)."""
+        s, n = self.s, self.n
+        links = self.problem.manipulator.links
+        q_lo, q_hi = np.array([lk.joint.lower for lk in links]), np.array([lk.joint.upper for lk in links])
+        qd_max = np.array([lk.joint.max_velocity for lk in links])
+        rp = s.roll_pitch_limit
+        out = [("joint position", x[6:6 + n], q_lo, q_hi),
+               ("joint velocity", x[12 + n:12 + 2 * n], -qd_max, qd_max),
+               ("depth", x[2], s.depth[0], s.depth[1]),
+               ("roll and pitch", x[3:5], -rp, rp)]
+        if s.manipulability_min > 0 and n <= 6:
+            out.append(("manipulability", self.manip(x), s.manipulability_min**2, np.inf))
+        for j, ko in enumerate(s.keep_out):
+            d = self.points(x) - ca.DM(ko.center)
+            out.append((f"keep-out {j}", ca.sum1(d * d).T, (ko.radius + self.point_radii) ** 2, np.inf))
+        return out
+
+    def terminal_constraints(self, xN):
+        """``[(name, expr, lower, upper)]`` of the goal on the final physical state."""
+        s, n = self.s, self.n
+        out = []
+        if s.goal_eta is not None:
+            out.append(("goal vehicle pose", xN[0:6] - ca.DM(s.goal_eta), -s.goal_eta_tolerance,
+                        s.goal_eta_tolerance))
+        pe, Re = self.ee(xN)
+        if s.goal_end_effector is not None:
+            out.append(("goal end-effector position", ca.sumsqr(pe - ca.DM(s.goal_end_effector)), 0.0,
+                        s.goal_end_effector_tolerance**2))
+        if s.goal_rpy is not None:
+            Rg = ca.DM(sp.rpy_matrix(NB, *s.goal_rpy))
+            cos_err = (ca.trace(Rg.T @ ca.reshape(Re, 3, 3)) - 1) / 2
+            out.append(("goal end-effector orientation", cos_err, math.cos(s.goal_rpy_tolerance), 1.0))
+        if s.rest_at_goal:
+            out.append(("rest at the goal", xN[6 + n:], 0.0, 0.0))
+        return out
+
+    def waypoint_constraint(self, x, w):
+        """``(name, expr, lower, upper)`` of an end-effector waypoint ``w`` at state ``x``."""
+        pe, _ = self.ee(x)
+        return (f"end-effector waypoint at {w.t:g} s", ca.sumsqr(pe - ca.DM(w.position)), 0.0, w.tolerance**2)
+
+    def waypoint_knots(self) -> dict:
+        """Knot index -> EEWaypoint (each waypoint on its nearest knot)."""
+        s, N = self.s, self.s.knots
+        out = {}
+        for w in s.waypoints:
+            k = int(round(w.t / s.horizon * N))
+            if k in out:
+                raise ValueError(f"plan.waypoints: waypoints at {out[k].t:g} s and {w.t:g} s fall on the same "
+                                 f"knot ({N} knots over {s.horizon:g} s)")
+            out[k] = w
+        return out
 
     # ------------------------------------------------------------------ initial guess
     def initial_guess(self):
