@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import copy
+import signal
 import tomllib
 from pathlib import Path
 
@@ -13,6 +14,15 @@ from uvms_opt.problem import parse_problem
 
 PROBLEMS_DIR = Path(__file__).resolve().parent.parent / "problems"
 SHIPPED = ["bluerov2_heavy_alpha5", "rov_6dof_arm", "single_cylinder"]
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _interrupts_delivered():
+    """A test run started from a background job inherits SIGINT ignored (so would every
+    process it starts); the interruption tests need Ctrl-C delivered as from a terminal.
+    A Python handler here is reset to the default in child processes at exec."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def raw_problem(name: str) -> dict:
