@@ -45,7 +45,7 @@ from . import spatial as sp
 from .allocation import configuration_matrix
 from .backend import CASADI as B
 from .compiled import FastFunction, compile_functions
-from .control import Command, _jr_inv_and_bias, _wrap
+from .control import Command, _jr_inv_and_bias, _rotvec_error, _wrap
 
 __all__ = ["MPCController", "MPCStats", "ReferenceTable"]
 
@@ -152,10 +152,10 @@ def _stage_functions(model, Bmat, n_thr, u_scale):
     # the reference's feedforward: inverse dynamics, the wrench allocated by least squares
     tau_ff = model.inverse_dynamics(pr[6:], pr[0:6], zeta_r, zd_r, cur)
     u_ff = ca.vertcat(ca.DM(np.linalg.pinv(Bmat)) @ tau_ff[0:6], tau_ff[6:])
-    pe, _ = model.end_effector_pose(q, eta)
-    pe_r, _ = model.end_effector_pose(pr[6:], pr[0:6])
+    pe, Re = model.end_effector_pose(q, eta)
+    pe_r, Re_r = model.end_effector_pose(pr[6:], pr[0:6])
     e = ca.vertcat(eta[0:3] - pr[0:3], _wrap(eta[3:6] - pr[3:6]), q - pr[6:], zeta - zeta_r, pe - pe_r,
-                   (u - u_ff) / ca.DM(u_scale))
+                   _rotvec_error(Re, Re_r), (u - u_ff) / ca.DM(u_scale))
     w = S("sqrt_w", e.shape[0])
     r = w * e
     residual = ca.Function("mpc_residual", [x, u, pr, vr, ar, cur, w],
@@ -312,7 +312,7 @@ class MPCController:
         self.u_scale = np.r_[[max(t.max_thrust, -t.min_thrust) for t in problem.thrusters],
                              [lk.joint.max_torque for lk in links]]
         w = settings.weights
-        state_w = np.r_[w.eta, w.q, w.zeta, np.full(3, w.end_effector)]
+        state_w = np.r_[w.eta, w.q, w.zeta, np.full(3, w.end_effector), np.full(3, w.end_effector_rotation)]
         self.w_stage = np.sqrt(np.r_[state_w, np.full(self.n_thr, w.thrust), w.joint_torque])
         self.w_term = np.sqrt(np.r_[w.terminal * state_w, np.zeros(self.nu)])
         self.nr = len(self.w_stage)

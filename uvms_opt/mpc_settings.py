@@ -18,7 +18,9 @@ MPC_QP_SOLVERS = ("daqp", "proxsuite")
 class MPCWeights:
     """Least-squares weights (each residual squared times its weight): vehicle pose
     ``eta`` (6: 1/m^2 then 1/rad^2), joints ``q`` (N, 1/rad^2), body velocities ``zeta``
-    (6 + N, s^2/m^2, s^2/rad^2), end-effector position ``end_effector`` (1/m^2), and the
+    (6 + N, s^2/m^2, s^2/rad^2), end-effector position ``end_effector`` (1/m^2) and
+    orientation ``end_effector_rotation`` (1/rad^2, on the rotation vector of ``R_e R_ref^T``,
+    earth frame), and the
     controls' deviation from the reference's feedforward (inverse dynamics, the wrench
     allocated by least squares), each divided by its largest magnitude: ``thrust`` (one
     weight for every thruster) and ``joint_torque`` (N).  The terminal state is weighted
@@ -28,6 +30,7 @@ class MPCWeights:
     q: np.ndarray
     zeta: np.ndarray
     end_effector: float
+    end_effector_rotation: float
     thrust: float
     joint_torque: np.ndarray
     terminal: float
@@ -57,6 +60,7 @@ class MPCSettings:
 def default_weights(n: int) -> MPCWeights:
     return MPCWeights(eta=np.r_[np.full(3, 1e3), np.full(3, 1e3)], q=np.full(n, 1e2),
                       zeta=np.r_[np.full(6, 10.0), np.full(n, 1.0)], end_effector=1e4,
+                      end_effector_rotation=1e2,
                       thrust=1.0, joint_torque=np.full(n, 1.0), terminal=10.0)
 
 
@@ -87,6 +91,8 @@ def parse_mpc(t, n_joints: int) -> MPCSettings:
         w = MPCWeights(eta=_vector(wt, "eta", 6, d.eta), q=_vector(wt, "q", n_joints, d.q),
                        zeta=_vector(wt, "zeta", 6 + n_joints, d.zeta),
                        end_effector=wt.number("end_effector", d.end_effector, nonneg=True),
+                       end_effector_rotation=wt.number("end_effector_rotation", d.end_effector_rotation,
+                                                       nonneg=True),
                        thrust=wt.number("thrust", d.thrust, positive=True),
                        joint_torque=_vector(wt, "joint_torque", n_joints, d.joint_torque),
                        terminal=wt.number("terminal", d.terminal, nonneg=True))
