@@ -94,10 +94,12 @@ def run_sample(problem_text: str, sample: dict, controller: str) -> dict:
         from .closed_loop import simulate
 
         problem = _problem_from_text(problem_text)
-        # the controller's model is the nominal one: its compiled code comes from the cache;
-        # the plant differs per sample and is compiled only if the [sweep] asks for it
-        s = simulate(apply_sample(problem, sample), controller=controller, compile=True,
-                     compile_plant=problem.sweep.compile)
+        # the plant differs per sample: compiled only if the [sweep] asks for it.  The MPC's
+        # stage functions are the nominal model's (cached C after the first run) and far too
+        # slow interpreted, so they are always compiled; FBL follows the [sweep] (generating
+        # the C to find it in the cache costs about 0.1 s per run)
+        s = simulate(apply_sample(problem, sample), controller=controller,
+                     compile=problem.sweep.compile or controller == "mpc", compile_plant=problem.sweep.compile)
     except Exception as e:  # a failed run is a result of the campaign, not the end of it
         return failed_row(sample, controller, e, time.perf_counter() - t0)
     row = sample_row(sample, controller)
