@@ -612,13 +612,18 @@ class _NLPSolver:
                 x = x + hs / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
             return x
 
+        # the decision variables are the controls over their largest magnitudes (the wrist's
+        # torque limit is 0.6 N m, the thrusters' 52 N): U[k] = Z[k] * u_scale
+        sc = ca.DM(m.u_scale)
+        Z = U
+        U = [z * sc for z in Z]
         J = 0
         for k in range(N):
             J += 0.5 * ca.sumsqr(res(X[k], U[k], self.P[:, k], self.V[:, k], self.A[:, k], cur, ca.DM(m.w_stage))[0])
             opti.subject_to(X[k + 1] == F(X[k], U[k]))  # the gap first, then the stage's path constraints
             if k == 0:
                 opti.subject_to(X[0] - self.x0 == 0)
-            opti.subject_to(opti.bounded(ca.DM(m.lb_u), U[k], ca.DM(m.ub_u)))
+            opti.subject_to(opti.bounded(ca.DM(m.lb_u / m.u_scale), Z[k], ca.DM(m.ub_u / m.u_scale)))
             if k > 0 and len(m.sel):
                 opti.subject_to(opti.bounded(ca.DM(m.lb_x), X[k][m.sel.tolist()], ca.DM(m.ub_x)))
         J += 0.5 * ca.sumsqr(res(X[N], U[N - 1], self.P[:, N], self.V[:, N], self.A[:, N], cur, ca.DM(m.w_term))[0])
@@ -634,7 +639,7 @@ class _NLPSolver:
             opts = {"expand": True, "print_time": False,
                     "ipopt": {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": it}}
         opti.solver(s.solver, opts)
-        self.opti, self.X, self.U, self.J = opti, X, U, J
+        self.opti, self.X, self.Z, self.J = opti, X, Z, J
         self.lam = None
         self.bounds = (m.lb_u, m.ub_u)
 
@@ -654,7 +659,7 @@ class _NLPSolver:
         for k in range(m.N + 1):
             opti.set_initial(self.X[k], X[k])
             if k < m.N:
-                opti.set_initial(self.U[k], np.clip(U[k], lb, ub))
+                opti.set_initial(self.Z[k], np.clip(U[k], lb, ub) / m.u_scale)
         opti.set_initial(opti.lam_g, self.lam if self.lam is not None else np.zeros(opti.ng))
         try:
             sol = opti.solve_limited()
@@ -665,7 +670,7 @@ class _NLPSolver:
         ok = bool(st.get("success"))
         iters = int(st.get("iter_count", 0))
         Xn = np.array([np.asarray(val(x)).ravel() for x in self.X])
-        Un = np.array([np.asarray(val(u)).ravel() for u in self.U])
+        Un = np.array([np.asarray(val(z)).ravel() for z in self.Z]) * m.u_scale
         if ok:
             self.lam = np.asarray(val(opti.lam_g)).ravel()
         return ok, Xn, Un, iters, float(val(self.J))
