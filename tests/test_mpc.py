@@ -371,3 +371,23 @@ def test_converged_sqp_and_ipopt_reach_the_same_optimum(problem):
     assert J_s == pytest.approx(J_i, rel=1e-7)
     assert np.abs(U_s - U_i).max() < 1e-4 * np.abs(U_i).max()
     assert np.array_equal(u_s, U_s[0]) and np.array_equal(u_i, U_i[0])
+
+
+def test_mpc_keeps_out_of_a_plan_keep_out_sphere_that_fbl_goes_through(problem, tmp_path):
+    """A keep-out sphere of the [plan] on the waypoints' first leg: FBL (which knows no bounds)
+    passes through it; the MPC's linearised keep-out rows hold the vehicle (a sphere of
+    vehicle_radius) outside, to the discretisation between its 0.05 s knots."""
+    from uvms_opt.log import read_run
+    from uvms_opt.plan_settings import KeepOut
+
+    c = np.array([1.0, 0.0, 0.25])
+    p = dc.replace(problem, plan=dc.replace(problem.plan, keep_out=(KeepOut(c, 0.15),)))
+    need = 0.15 + p.plan.vehicle_radius
+    dist = {}
+    for ctrl in ("fbl", "mpc"):
+        s = simulate(p, controller=ctrl, duration=5.0, out=tmp_path / f"{ctrl}.mcap")
+        assert s["status"] == "finished"
+        eta = read_run(tmp_path / f"{ctrl}.mcap").topic("/state")["eta"]
+        dist[ctrl] = np.linalg.norm(eta[:, :3] - c, axis=1).min()
+    assert dist["fbl"] < 0.1
+    assert dist["mpc"] > need - 2e-3, dist

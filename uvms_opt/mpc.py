@@ -13,8 +13,9 @@ body-frame model of Eq. (14), with the current through the relative velocity):
   deviation from the reference's inverse dynamics, and a small thrust regularisation; the
   terminal state weighted ``terminal`` times;
 * bounds as in the planner: thrusts (failed thrusters at 0) and joint torques as box bounds,
-  joint positions and velocities (and the plan's depth range and roll/pitch limits) on every
-  predicted state after the first.
+  joint positions and velocities and, with a ``[plan]``, its depth range, roll/pitch limits,
+  manipulability bound and keep-out spheres (linearised at each iterate) on every predicted
+  state after the first.
 
 Solution: Gauss-Newton SQP.  Each iteration linearises the shooting map (exact RK4
 sensitivities, from the forward dynamics and the Jacobian of the recursive Newton-Euler
@@ -114,10 +115,11 @@ class MPCStats:
                 "solver_steps": len(self.solve_time_s), "solver_iterations_mean": float(np.mean(it))}
 
 
-def _stage_functions(model, Bmat, n_thr, u_scale):
+def _stage_functions(model, Bmat, n_thr):
     """SX functions: ``ode_jac(x, u, current) -> (x_dot, [dx_dot/dx, dx_dot/du])`` and
     ``residual(x, u, p_ref, v_ref, a_ref, current, w) -> (r, dr/dx, dr/du, u_ff)``; controls
-    enter the residual scaled by ``u_scale`` (their largest magnitudes)."""
+    enter the residual as ``u - u_ff`` (their scaling is in the weights ``sqrt_w``, so that one
+    compiled library serves every thrust limit)."""
     n = model.n_joints
     nv, nx, nu = model.nv, 12 + 2 * model.n_joints, n_thr + model.n_joints
     S = ca.SX.sym
@@ -155,7 +157,7 @@ def _stage_functions(model, Bmat, n_thr, u_scale):
     pe, Re = model.end_effector_pose(q, eta)
     pe_r, Re_r = model.end_effector_pose(pr[6:], pr[0:6])
     e = ca.vertcat(eta[0:3] - pr[0:3], _wrap(eta[3:6] - pr[3:6]), q - pr[6:], zeta - zeta_r, pe - pe_r,
-                   _rotvec_error(Re, Re_r), (u - u_ff) / ca.DM(u_scale))
+                   _rotvec_error(Re, Re_r), u - u_ff)
     w = S("sqrt_w", e.shape[0])
     r = w * e
     residual = ca.Function("mpc_residual", [x, u, pr, vr, ar, cur, w],
@@ -311,18 +313,23 @@ class MPCController:
                              [lk.joint.max_torque for lk in links]]
         w = settings.weights
         state_w = np.r_[w.eta, w.q, w.zeta, np.full(3, w.end_effector), np.full(3, w.end_effector_rotation)]
-        self.w_stage = np.sqrt(np.r_[state_w, np.full(self.n_thr, w.thrust), w.joint_torque])
+        # the controls' residual is (u - u_ff) / u_scale: the scaling goes into the weight
+        self.w_stage = np.r_[np.sqrt(state_w), np.sqrt(np.r_[np.full(self.n_thr, w.thrust), w.joint_torque]) / self.u_scale]
         self.w_term = np.sqrt(np.r_[w.terminal * state_w, np.zeros(self.nu)])
         self.nr = len(self.w_stage)
-        ode_jac, ode, residual = _stage_functions(model, self.Bmat, self.n_thr, self.u_scale)
+        ode_jac, ode, residual = _stage_functions(model, self.Bmat, self.n_thr)
         self._sx = {"ode": ode, "residual": residual}
         self._nlp = None
+        path = self._nonlinear_bounds(problem, model)
+        stage = [ode_jac, ode, residual] + ([path] if path is not None else [])
         if compile:
-            fns, self.compiled, _ = compile_functions([ode_jac, ode, residual], "uvms_mpc_stage")
-            ode_jac, ode, residual = fns["mpc_ode_jac"], fns["mpc_ode"], fns["mpc_residual"]
+            fns, self.compiled, _ = compile_functions(stage, "uvms_mpc_stage")
+            stage = [fns[f.name()] for f in stage]
         else:
             self.compiled = False
+        ode_jac, ode, residual = stage[:3]
         N = self.N
+        self._path = FastFunction(stage[3].map(N), batch=N) if path is not None else None
         self._ode_jac = FastFunction(ode_jac.map(N), batch=N)
         self._ode = FastFunction(ode.map(N), batch=N)
         self._res = FastFunction(residual.map(N + 1), batch=N + 1)
@@ -359,6 +366,28 @@ class MPCController:
                         hi.append(b)
         self.sel = np.array(idx, dtype=int)
         self.lb_x, self.ub_x = np.array(lo, float), np.array(hi, float)
+
+    def _nonlinear_bounds(self, problem, model):
+        """The plan's manipulability and keep-out bounds (:class:`uvms_opt.planner.PathConstraints`)
+        as one SX function ``x -> (c, dc/dx)`` with ``self.lb_c``, ``self.ub_c``; None if none."""
+        self.n_c = 0
+        if not self.s.state_constraints or problem.plan is None:
+            return None
+        from .planner import PathConstraints
+
+        x = ca.SX.sym("x", self.nx)
+        self._path_constraints = PathConstraints(problem, model, problem.plan)
+        cons = self._path_constraints(x, nonlinear_only=True)
+        if not cons:
+            return None
+        c = ca.vertcat(*[e for _, e, _, _ in cons])
+        self.n_c = c.shape[0]
+        lo, hi = [], []
+        for _, e, a, b in cons:
+            lo.append(np.broadcast_to(np.asarray(a, float), (e.numel(),)))
+            hi.append(np.broadcast_to(np.asarray(b, float), (e.numel(),)))
+        self.lb_c, self.ub_c = np.minimum(np.concatenate(lo), 1e20), np.minimum(np.concatenate(hi), 1e20)
+        return ca.Function("mpc_path", [x], [ca.densify(c), ca.densify(ca.jacobian(c, x))], ["x"], ["c", "c_x"])
 
     def fail_thruster(self, i: int):
         """Thruster ``i`` is out of service from now on (its thrust bounded to 0)."""
@@ -477,6 +506,17 @@ class MPCController:
             ubA = np.tile(self.ub_x, N) - base
         else:
             Ac, lbA, ubA = np.zeros((0, N * self.nu)), np.zeros(0), np.zeros(0)
+        if self._path is not None:  # manipulability, keep-out: linearised at the predicted states
+            f = self._path
+            f.inputs[0][:] = X[1:]
+            f.eval()
+            m = self.n_c
+            cv = f.outputs[0].reshape(N, m)
+            Cx = f.outputs[1].reshape(N, self.nx, m).transpose(0, 2, 1)
+            base = (cv + (Cx @ c[1:, :, None])[:, :, 0]).ravel()
+            Ac = np.vstack([Ac, (Cx @ Xs[1:]).reshape(N * m, N * self.nu)])
+            lbA = np.r_[lbA, np.tile(self.lb_c, N) - base]
+            ubA = np.r_[ubA, np.tile(self.ub_c, N) - base]
         if self.fail_next > 0:
             self.fail_next -= 1
             return None
@@ -599,7 +639,7 @@ class _NLPSolver:
         if m.model.abs_eps == 0:
             # an interior point with the exact Hessian stalls on |v| v (once differentiable):
             # smooth it (1e-3 m/s, as the planner does)
-            _, ode, res = _stage_functions(m.model.smoothed(NLP_ABS_EPS), m.Bmat, m.n_thr, m.u_scale)
+            _, ode, res = _stage_functions(m.model.smoothed(NLP_ABS_EPS), m.Bmat, m.n_thr)
         cur = ca.DM(m.current)
         hs = m.h / s.integrator_steps
 
@@ -624,11 +664,10 @@ class _NLPSolver:
             if k == 0:
                 opti.subject_to(X[0] - self.x0 == 0)
             opti.subject_to(opti.bounded(ca.DM(m.lb_u / m.u_scale), Z[k], ca.DM(m.ub_u / m.u_scale)))
-            if k > 0 and len(m.sel):
-                opti.subject_to(opti.bounded(ca.DM(m.lb_x), X[k][m.sel.tolist()], ca.DM(m.ub_x)))
+            if k > 0:
+                self._state_bounds(opti, m, X[k])
         J += 0.5 * ca.sumsqr(res(X[N], U[N - 1], self.P[:, N], self.V[:, N], self.A[:, N], cur, ca.DM(m.w_term))[0])
-        if len(m.sel):
-            opti.subject_to(opti.bounded(ca.DM(m.lb_x), X[N][m.sel.tolist()], ca.DM(m.ub_x)))
+        self._state_bounds(opti, m, X[N])
         opti.minimize(J)
         tol = s.tolerance
         it = max(s.max_iterations, NLP_MIN_ITERATIONS)
@@ -642,6 +681,14 @@ class _NLPSolver:
         self.opti, self.X, self.Z, self.J = opti, X, Z, J
         self.lam = None
         self.bounds = (m.lb_u, m.ub_u)
+
+    @staticmethod
+    def _state_bounds(opti, m, x):
+        if len(m.sel):
+            opti.subject_to(opti.bounded(ca.DM(m.lb_x), x[m.sel.tolist()], ca.DM(m.ub_x)))
+        if m.n_c:
+            for _, e, a, b in m._path_constraints(x, nonlinear_only=True):
+                opti.subject_to(opti.bounded(a, e, b))
 
     def solve(self, x0, X, U, P, V, A):
         """``(ok, X, U, iterations, cost)`` from the guess ``(X, U)``."""

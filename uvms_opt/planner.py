@@ -124,6 +124,53 @@ def _rk4(f, x, u, h, steps):
     return x
 
 
+class PathConstraints:
+    """The ``[plan]``'s bounds at every knot after the start, on the physical state
+    ``x = [eta; q; nu; qdot]``: joint positions and velocities, depth, roll and pitch,
+    manipulability ``det(J_g^T J_g) >= mu^2`` (arm, body frame; N <= 6) and keep-out spheres
+    (the vehicle origin with ``vehicle_radius``, each link cylinder's ends and centre with its
+    radius).  Used by the planner and by the MPC (which tracks a plan within its bounds)."""
+
+    def __init__(self, problem, model, settings):
+        self.problem, self.model, self.s = problem, model, settings
+        n = self.n = model.n_joints
+        x = ca.SX.sym("x", 12 + 2 * n)
+        _, Jg, _, _ = model._geometric(B, x[6:6 + n])
+        self.manip = ca.Function("manipulability", [x], [ca.det(Jg.T @ Jg)])
+        pts = [x[0:3]]
+        radii = [settings.vehicle_radius]
+        R = sp.rpy_matrix(B, x[3], x[4], x[5])
+        poses = model.link_poses(x[6:6 + n])[1:]
+        for (Rl, pl), lk in zip(poses, problem.manipulator.links):
+            c = lk.cylinder
+            for off in (-0.5, 0.0, 0.5):
+                pts.append(x[0:3] + R @ (pl + Rl @ ca.DM(c.center + off * c.length * c.axis)))
+                radii.append(c.radius)
+        self.points = ca.Function("points", [x], [ca.horzcat(*pts)])
+        self.point_radii = np.array(radii)
+
+    def __call__(self, x, nonlinear_only: bool = False):
+        """``[(label, expr, lower, upper)]`` on ``x`` (SX or MX); ``nonlinear_only``: only the
+        manipulability and keep-out rows."""
+        s, n = self.s, self.n
+        links = self.problem.manipulator.links
+        out = []
+        if not nonlinear_only:
+            q_lo, q_hi = np.array([lk.joint.lower for lk in links]), np.array([lk.joint.upper for lk in links])
+            qd_max = np.array([lk.joint.max_velocity for lk in links])
+            rp = s.roll_pitch_limit
+            out += [("joint position", x[6:6 + n], q_lo, q_hi),
+                    ("joint velocity", x[12 + n:12 + 2 * n], -qd_max, qd_max),
+                    ("depth", x[2], s.depth[0], s.depth[1]),
+                    ("roll and pitch", x[3:5], -rp, rp)]
+        if s.manipulability_min > 0 and n <= 6:
+            out.append(("manipulability", self.manip(x), s.manipulability_min**2, np.inf))
+        for j, ko in enumerate(s.keep_out):
+            d = self.points(x) - ca.DM(ko.center)
+            out.append((f"keep-out {j}", ca.sum1(d * d).T, (ko.radius + self.point_radii) ** 2, np.inf))
+        return out
+
+
 class Planner:
     """Builds the NLP of a problem's ``[plan]`` once; :meth:`solve` solves it (cold or warm).
 
@@ -187,9 +234,8 @@ class Planner:
             self._build_collocation(x, u, h, Vc, Bm)
         pe, Re = m.end_effector_pose(x[6:6 + n], x[0:6])
         self.ee = ca.Function("ee", [x], [pe, ca.vec(Re)], ["x"], ["position", "rotation"])
-        # manipulability of the arm (body frame), sqrt(det(J_g^T J_g)) for n <= 6
-        _, Jg, _, _ = m._geometric(B, x[6:6 + n])
-        self.manip = ca.Function("manipulability", [x], [ca.det(Jg.T @ Jg)])
+        self.path = PathConstraints(self.problem, m, s)
+        self.manip, self.points, self.point_radii = self.path.manip, self.path.points, self.path.point_radii
         # effort: normalised squares; energy: smooth |power| of thrusters and joints
         fmax = np.maximum(np.abs(self.lb_u), np.abs(self.ub_u))
         fmax[fmax == 0] = 1.0
@@ -202,18 +248,6 @@ class Planner:
         self.weights = w
         reg = 1e-2 * ca.sumsqr(x[6 + n:])  # small velocity regularisation: removes flat directions
         self.L = ca.Function("stage_cost", [x, u, h], [h * (w["effort"] * effort + w["energy"] * power + reg)])
-        # points that must stay out of keep-out spheres: vehicle origin, link cylinder ends and centre
-        pts = [x[0:3]]
-        radii = [s.vehicle_radius]
-        R = sp.rpy_matrix(B, x[3], x[4], x[5])
-        poses = m.link_poses(x[6:6 + n])[1:]
-        for (Rl, pl), lk in zip(poses, self.problem.manipulator.links):
-            c = lk.cylinder
-            for off in (-0.5, 0.0, 0.5):
-                pts.append(x[0:3] + R @ (pl + Rl @ ca.DM(c.center + off * c.length * c.axis)))
-                radii.append(c.radius)
-        self.points = ca.Function("points", [x], [ca.horzcat(*pts)])
-        self.point_radii = np.array(radii)
 
     def _build_collocation(self, x, u, h, Vc, Bm):
         """Collocation (Radau IIA or Gauss-Legendre) of degree d on each interval with the dynamics in
@@ -329,22 +363,8 @@ class Planner:
     # ------------------------------------------------------------------ constraints
     def path_constraints(self, x):
         """``[(label, expr, lower, upper)]`` imposed at every knot after the start on the
-        physical state ``x`` (SX or MX)."""
-        s, n = self.s, self.n
-        links = self.problem.manipulator.links
-        q_lo, q_hi = np.array([lk.joint.lower for lk in links]), np.array([lk.joint.upper for lk in links])
-        qd_max = np.array([lk.joint.max_velocity for lk in links])
-        rp = s.roll_pitch_limit
-        out = [("joint position", x[6:6 + n], q_lo, q_hi),
-               ("joint velocity", x[12 + n:12 + 2 * n], -qd_max, qd_max),
-               ("depth", x[2], s.depth[0], s.depth[1]),
-               ("roll and pitch", x[3:5], -rp, rp)]
-        if s.manipulability_min > 0 and n <= 6:
-            out.append(("manipulability", self.manip(x), s.manipulability_min**2, np.inf))
-        for j, ko in enumerate(s.keep_out):
-            d = self.points(x) - ca.DM(ko.center)
-            out.append((f"keep-out {j}", ca.sum1(d * d).T, (ko.radius + self.point_radii) ** 2, np.inf))
-        return out
+        physical state ``x`` (SX or MX), see :class:`PathConstraints`."""
+        return self.path(x)
 
     def terminal_constraints(self, xN):
         """``[(name, expr, lower, upper)]`` of the goal on the final physical state."""
