@@ -116,17 +116,18 @@ class MPCStats:
 
 
 def _stage_functions(model, Bmat, n_thr):
-    """SX functions: ``ode_jac(x, u, current) -> (x_dot, [dx_dot/dx, dx_dot/du])`` and
-    ``residual(x, u, p_ref, v_ref, a_ref, current, w) -> (r, dr/dx, dr/du, u_ff)``; controls
+    """SX functions: ``ode_jac(x, u, current, d) -> (x_dot, [dx_dot/dx, dx_dot/du])`` and
+    ``residual(x, u, p_ref, v_ref, a_ref, current, w, d) -> (r, dr/dx, dr/du, u_ff)``, with
+    ``d`` (nv) a generalized-force disturbance added to ``[B f; tau_m]``; controls
     enter the residual as ``u - u_ff`` (their scaling is in the weights ``sqrt_w``, so that one
     compiled library serves every thrust limit)."""
     n = model.n_joints
     nv, nx, nu = model.nv, 12 + 2 * model.n_joints, n_thr + model.n_joints
     S = ca.SX.sym
-    x, u, cur = S("x", nx), S("u", nu), S("current", 3)
+    x, u, cur, dist = S("x", nx), S("u", nu), S("current", 3), S("d", nv)
     Bm = ca.DM(Bmat)
     eta, q, zeta = x[0:6], x[6:6 + n], x[6 + n:]
-    tau = ca.vertcat(Bm @ u[:n_thr], u[n_thr:])
+    tau = ca.vertcat(Bm @ u[:n_thr], u[n_thr:]) + dist
     zd = model.forward_dynamics(q, eta, zeta, tau, cur)
     R = sp.rpy_matrix(B, eta[3], eta[4], eta[5])
     T = sp.euler_rate_matrix(B, eta[3], eta[4])
@@ -140,9 +141,10 @@ def _stage_functions(model, Bmat, n_thr):
     dzd = ca.solve(M, ca.horzcat(-jac_rnea, dtau_du))
     J = ca.vertcat(ca.horzcat(ca.jacobian(kin, x), ca.DM.zeros(12 - 6 + n, nu)), dzd)
     # outputs dense: the buffer interface writes nonzeros only
-    ode_jac = ca.Function("mpc_ode_jac", [x, u, cur], [ca.vertcat(kin, zd), ca.densify(J)], ["x", "u", "current"],
+    ode_jac = ca.Function("mpc_ode_jac", [x, u, cur, dist], [ca.vertcat(kin, zd), ca.densify(J)],
+                          ["x", "u", "current", "d"],
                           ["x_dot", "jac"])
-    ode = ca.Function("mpc_ode", [x, u, cur], [ca.vertcat(kin, zd)], ["x", "u", "current"], ["x_dot"])
+    ode = ca.Function("mpc_ode", [x, u, cur, dist], [ca.vertcat(kin, zd)], ["x", "u", "current", "d"], ["x_dot"])
 
     # residuals against the reference (p, v, a = [eta; q] and its derivatives)
     pr, vr, ar = S("p_ref", 6 + n), S("v_ref", 6 + n), S("a_ref", 6 + n)
@@ -152,7 +154,7 @@ def _stage_functions(model, Bmat, n_thr):
     zeta_r = ca.vertcat(nu_r, vr[6:])
     zd_r = ca.vertcat(JRi @ (ar[0:6] - JRd_nu), ar[6:])
     # the reference's feedforward: inverse dynamics, the wrench allocated by least squares
-    tau_ff = model.inverse_dynamics(pr[6:], pr[0:6], zeta_r, zd_r, cur)
+    tau_ff = model.inverse_dynamics(pr[6:], pr[0:6], zeta_r, zd_r, cur) - dist
     u_ff = ca.vertcat(ca.DM(np.linalg.pinv(Bmat)) @ tau_ff[0:6], tau_ff[6:])
     pe, Re = model.end_effector_pose(q, eta)
     pe_r, Re_r = model.end_effector_pose(pr[6:], pr[0:6])
@@ -160,9 +162,10 @@ def _stage_functions(model, Bmat, n_thr):
                    _rotvec_error(Re, Re_r), u - u_ff)
     w = S("sqrt_w", e.shape[0])
     r = w * e
-    residual = ca.Function("mpc_residual", [x, u, pr, vr, ar, cur, w],
+    residual = ca.Function("mpc_residual", [x, u, pr, vr, ar, cur, w, dist],
                            [r, ca.densify(ca.jacobian(r, x)), ca.densify(ca.jacobian(r, u)), u_ff],
-                           ["x", "u", "p_ref", "v_ref", "a_ref", "current", "sqrt_w"], ["r", "r_x", "r_u", "u_ff"])
+                           ["x", "u", "p_ref", "v_ref", "a_ref", "current", "sqrt_w", "d"],
+                           ["r", "r_x", "r_u", "u_ff"])
     return ode_jac, ode, residual
 
 
@@ -332,6 +335,11 @@ class MPCController:
         self._path = FastFunction(stage[3].map(N), batch=N) if path is not None else None
         self._ode_jac = FastFunction(ode_jac.map(N), batch=N)
         self._ode = FastFunction(ode.map(N), batch=N)
+        self._ode1 = FastFunction(ode)  # one state: the disturbance observer's prediction
+        self._ode1.inputs[2][:] = self.current
+        self._mass = model.compiled(compile=compile).mass_matrix if compile else None
+        self.d_hat = np.zeros(self.nv)  # estimated generalized-force disturbance (body wrench at CO, joint N m)
+        self._last = None  # (x0, u0) of the previous solve, for the observer
         self._res = FastFunction(residual.map(N + 1), batch=N + 1)
         for f in (self._ode_jac, self._ode):
             f.inputs[2][:] = self.current
@@ -340,7 +348,6 @@ class MPCController:
         self._res.inputs[6][N] = self.w_term
         self.X = None  # (N+1, nx) predicted states
         self.U = None  # (N, nu) controls
-        self.active = None  # daqp working set (warm start)
         self.stats = MPCStats()
         self.k = 0
         self._held = None
@@ -396,8 +403,45 @@ class MPCController:
             self.U[:, i] = 0.0
 
     def reset(self):
-        self.X = self.U = self.active = None
+        self.X = self.U = None
         self.k = 0
+        self.d_hat[:] = 0.0
+        self._last = None
+
+    def _set_disturbance(self):
+        for f in (self._ode_jac, self._ode, self._ode1):
+            f.inputs[3][:] = self.d_hat
+        self._res.inputs[7][:] = self.d_hat
+
+    def _observe(self, t, x0):
+        """Update ``d_hat`` from how the last period's prediction missed the measured ``x0``:
+        the generalized force ``M(q) (zeta_meas - zeta_pred) / period`` that explains the
+        velocity error, low-pass filtered with ``observer_gain`` (an integral action: the MPC
+        is offset-free against constant disturbances and model errors)."""
+        if self._last is None or self.s.observer_gain == 0.0:
+            return
+        t_prev, x_prev, u_prev = self._last
+        dt_obs = t - t_prev
+        if dt_obs <= 0:
+            return
+        steps = self.s.integrator_steps * max(1, int(round(dt_obs / self.h)))
+        hs = dt_obs / steps
+        f = self._ode1
+        f.inputs[1][:] = u_prev
+        x = x_prev.copy()
+        for _ in range(steps):
+            acc, k = np.zeros_like(x), None
+            for c, wgt in ((0.0, 1.0), (0.5, 2.0), (0.5, 2.0), (1.0, 1.0)):
+                f.inputs[0][:] = x if k is None else x + c * hs * k
+                f.eval()
+                k = f.outputs[0].copy()
+                acc += wgt * k
+            x = x + hs / 6 * acc
+        n6 = 6 + self.n
+        ez = x0[n6:] - x[n6:]
+        q = x0[6:n6]
+        M = self._mass(q) if self._mass is not None else np.asarray(self.model.mass_matrix(q), float)
+        self.d_hat += self.s.observer_gain * (M @ ez) / dt_obs
 
     # ------------------------------------------------------------------ the step contract
     def step(self, t: float, state, reference=None) -> Command:
@@ -423,6 +467,8 @@ class MPCController:
     def solve(self, t: float, x0: np.ndarray) -> np.ndarray:
         """Solve (rti: one SQP iteration) the OCP from ``x0`` at time ``t``; returns ``u_0``."""
         t0 = time.perf_counter()
+        self._observe(t, x0)
+        self._set_disturbance()
         self._warm(t, x0)
         times = t + self.h * np.arange(self.N + 1)
         P, V, A = self.preview.sample(times)
@@ -460,6 +506,7 @@ class MPCController:
         self.stats.failed.append(not ok)
         self.stats.cost.append(cost)
         self._last_t = t
+        self._last = (t, x0.copy(), np.clip(self.U[0], self.lb_u, self.ub_u).copy())
         return self.U[0]
 
     def _warm(self, t, x0):
@@ -634,6 +681,7 @@ class _NLPSolver:
             U.append(opti.variable(nu))
             X.append(opti.variable(nx))
         self.x0 = opti.parameter(nx)
+        self.d = opti.parameter(m.nv)  # the observer's disturbance estimate
         self.P, self.V, self.A = (opti.parameter(n6, N + 1) for _ in range(3))
         ode, res = m._sx["ode"], m._sx["residual"]
         if m.model.abs_eps == 0:
@@ -645,10 +693,10 @@ class _NLPSolver:
 
         def F(x, u):
             for _ in range(s.integrator_steps):
-                k1 = ode(x, u, cur)
-                k2 = ode(x + hs / 2 * k1, u, cur)
-                k3 = ode(x + hs / 2 * k2, u, cur)
-                k4 = ode(x + hs * k3, u, cur)
+                k1 = ode(x, u, cur, self.d)
+                k2 = ode(x + hs / 2 * k1, u, cur, self.d)
+                k3 = ode(x + hs / 2 * k2, u, cur, self.d)
+                k4 = ode(x + hs * k3, u, cur, self.d)
                 x = x + hs / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
             return x
 
@@ -659,14 +707,14 @@ class _NLPSolver:
         U = [z * sc for z in Z]
         J = 0
         for k in range(N):
-            J += 0.5 * ca.sumsqr(res(X[k], U[k], self.P[:, k], self.V[:, k], self.A[:, k], cur, ca.DM(m.w_stage))[0])
+            J += 0.5 * ca.sumsqr(res(X[k], U[k], self.P[:, k], self.V[:, k], self.A[:, k], cur, ca.DM(m.w_stage), self.d)[0])
             opti.subject_to(X[k + 1] == F(X[k], U[k]))  # the gap first, then the stage's path constraints
             if k == 0:
                 opti.subject_to(X[0] - self.x0 == 0)
             opti.subject_to(opti.bounded(ca.DM(m.lb_u / m.u_scale), Z[k], ca.DM(m.ub_u / m.u_scale)))
             if k > 0:
                 self._state_bounds(opti, m, X[k])
-        J += 0.5 * ca.sumsqr(res(X[N], U[N - 1], self.P[:, N], self.V[:, N], self.A[:, N], cur, ca.DM(m.w_term))[0])
+        J += 0.5 * ca.sumsqr(res(X[N], U[N - 1], self.P[:, N], self.V[:, N], self.A[:, N], cur, ca.DM(m.w_term), self.d)[0])
         self._state_bounds(opti, m, X[N])
         opti.minimize(J)
         tol = s.tolerance
@@ -698,6 +746,7 @@ class _NLPSolver:
             self.__init__(m)
             opti = self.opti
         opti.set_value(self.x0, x0)
+        opti.set_value(self.d, m.d_hat)
         opti.set_value(self.P, P.T)
         opti.set_value(self.V, V.T)
         opti.set_value(self.A, A.T)

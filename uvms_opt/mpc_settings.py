@@ -50,6 +50,7 @@ class MPCSettings:
     max_iterations: int = 20  #: SQP iterations in converged mode
     tolerance: float = 1e-6  #: converged mode: stop when the step's infinity norm is below this
     state_constraints: bool = True  #: joint position/velocity limits (and the plan's depth, roll/pitch bounds)
+    observer_gain: float = 0.3  #: disturbance observer's filter gain per update, 0..1 (0: off, no integral action)
     weights: MPCWeights | None = None
 
     @property
@@ -74,6 +75,13 @@ def _vector(t, key, n, default):
         v = t.array(key, (n,))
         if np.any(v < 0):
             t.fail(key, f"weights must be >= 0, got {list(v)}")
+    return v
+
+
+def _unit(t, key, default):
+    v = t.number(key, default, nonneg=True)
+    if v > 1.0:
+        t.fail(key, f"must be in [0, 1], got {v:g}")
     return v
 
 
@@ -103,6 +111,7 @@ def parse_mpc(t, n_joints: int) -> MPCSettings:
                     integrator_steps=t.integer("integrator_steps", 1, lo=1, hi=100),
                     max_iterations=t.integer("max_iterations", 20, lo=1, hi=10000),
                     tolerance=t.number("tolerance", 1e-6, positive=True),
-                    state_constraints=t.boolean("state_constraints", True), weights=w)
+                    state_constraints=t.boolean("state_constraints", True),
+                    observer_gain=_unit(t, "observer_gain", 0.3), weights=w)
     t.finish()
     return s
