@@ -272,6 +272,8 @@ def test_failed_solve_keeps_the_shifted_previous_solution(problem):
     ('[plan]\n', '[mpc]\nrate = -1\n\n[plan]\n', "mpc.rate"),
     ('[plan]\n', '[mpc]\nweights = { eta = [1, 2] }\n\n[plan]\n', "mpc.weights.eta"),
     ('[plan]\n', '[mpc]\nhorizn = 10\n\n[plan]\n', "mpc.horizn"),
+    ('[plan.bounds]\n', '[[plan.keep_out_box]]\ncenter = [1, 0, 0]\nhalf_size = [0.1, 0, 0.1]\n\n[plan.bounds]\n',
+     "plan.keep_out_box[0].half_size"),
 ])
 def test_bad_mpc_settings_name_the_field(tmp_path, old, new, field):
     assert DEFAULT.count(old) == 1
@@ -421,3 +423,54 @@ def test_disturbance_observer_removes_the_offset_under_model_mismatch(problem):
     assert on["rms_position_error_m"] < 0.5 * off["rms_position_error_m"], (on, off)
     assert on["rms_attitude_error_rad"] < 0.5 * off["rms_attitude_error_rad"]
     assert on["rms_end_effector_error_m"] <= off["rms_end_effector_error_m"]
+
+
+def _box_distance(p, c, h):
+    """Euclidean distance from points p (k, 3) to the box c +- h (0 inside)."""
+    return np.linalg.norm(np.maximum(np.abs(p - c) - h, 0.0), axis=1)
+
+
+def test_box_keep_out_measure_contains_the_grown_box(problem):
+    """The smooth box constraint: every point of the box grown by the point's radius has
+    measure <= 1 (the corners exactly 1), so measure >= 1 implies clearance; a point 16 %
+    beyond a grown face has measure >= 1 (at most 15 % conservative)."""
+    import casadi as ca
+
+    from uvms_opt.plan_settings import KeepOutBox
+    from uvms_opt.planner import PathConstraints
+
+    box = KeepOutBox(np.array([1.0, -0.5, 2.0]), np.array([0.3, 0.2, 0.1]))
+    pc = PathConstraints(problem, problem.model, dc.replace(problem.plan, keep_out_box=(box,)))
+    x = ca.SX.sym("x", 12 + 2 * problem.n_joints)
+    f = ca.Function("m", [x], [pc.box_measure(x, box)[0]])  # the vehicle's point (radius vehicle_radius)
+    r = problem.plan.vehicle_radius
+    grown = box.half_size + r
+    rng = np.random.default_rng(4)
+
+    def at(p):
+        return float(f(np.r_[p, np.zeros(3), np.zeros(problem.n_joints), np.zeros(6 + problem.n_joints)]))
+
+    for _ in range(200):
+        assert at(box.center + rng.uniform(-1, 1, 3) * grown) <= 1.0 + 1e-12
+    for s in np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T:
+        assert at(box.center + s * grown) == pytest.approx(1.0, rel=1e-12)
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = 1.16 * grown[i]
+        assert at(box.center + e) >= 1.0 and at(box.center - e) >= 1.0
+
+
+def test_mpc_keeps_the_vehicle_out_of_a_plan_keep_out_box(problem, tmp_path):
+    from uvms_opt.log import read_run
+    from uvms_opt.plan_settings import KeepOutBox
+
+    c, h = np.array([1.0, 0.0, 0.25]), np.array([0.1, 0.3, 0.1])
+    p = dc.replace(problem, plan=dc.replace(problem.plan, keep_out_box=(KeepOutBox(c, h),)))
+    r = p.plan.vehicle_radius
+    dist = {}
+    for ctrl in ("fbl", "mpc"):
+        simulate(p, controller=ctrl, duration=5.0, out=tmp_path / f"{ctrl}.mcap")
+        eta = read_run(tmp_path / f"{ctrl}.mcap").topic("/state")["eta"]
+        dist[ctrl] = _box_distance(eta[:, :3], c, h).min()
+    assert dist["fbl"] == 0.0  # FBL drives through the box
+    assert dist["mpc"] > r - 2e-3, dist

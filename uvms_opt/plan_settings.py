@@ -24,6 +24,15 @@ class KeepOut:
 
 
 @dataclass(frozen=True)
+class KeepOutBox:
+    """An axis-aligned box (NED centre and half sizes, m) that the vehicle and the links must
+    not enter."""
+
+    center: np.ndarray
+    half_size: np.ndarray
+
+
+@dataclass(frozen=True)
 class EEWaypoint:
     """The end effector at ``position`` (NED, m) within ``tolerance`` (m) at time ``t`` (s)."""
 
@@ -64,6 +73,7 @@ class PlanSettings:
     roll_pitch_limit: float = 0.5  #: |phi|, |theta| <= this (rad)
     manipulability_min: float = 0.01  #: sqrt(det(J_g^T J_g)) >= this (0: off)
     keep_out: tuple[KeepOut, ...] = ()
+    keep_out_box: tuple[KeepOutBox, ...] = ()
     vehicle_radius: float = 0.35  #: m, the vehicle as a sphere for keep-out zones
     tolerance: float = 1e-8  #: solver tolerance
     abs_eps: float = 1e-3  #: m/s, smoothing of |v| in the planning model's damping (see UVMSModel)
@@ -162,6 +172,14 @@ def parse_plan(t, links, scenario) -> PlanSettings:
         kos.append(KeepOut(k.array("center", (3,)), k.number("radius", positive=True)))
         k.finish()
     kw["keep_out"] = tuple(kos)
+    boxes = []
+    for k in t.tables("keep_out_box", []):
+        hs = k.array("half_size", (3,))
+        if np.any(hs <= 0):
+            k.fail("half_size", f"every half size must be > 0, got {list(hs)}")
+        boxes.append(KeepOutBox(k.array("center", (3,)), hs))
+        k.finish()
+    kw["keep_out_box"] = tuple(boxes)
     kw["vehicle_radius"] = t.number("vehicle_radius", 0.35, positive=True)
     kw["tolerance"] = t.number("tolerance", 1e-8, positive=True)
     kw["abs_eps"] = t.number("abs_eps", 1e-3, nonneg=True)

@@ -128,8 +128,8 @@ class PathConstraints:
     """The ``[plan]``'s bounds at every knot after the start, on the physical state
     ``x = [eta; q; nu; qdot]``: joint positions and velocities, depth, roll and pitch,
     manipulability ``det(J_g^T J_g) >= mu^2`` (arm, body frame; N <= 6) and keep-out spheres
-    (the vehicle origin with ``vehicle_radius``, each link cylinder's ends and centre with its
-    radius).  Used by the planner and by the MPC (which tracks a plan within its bounds)."""
+    and boxes (the vehicle origin with ``vehicle_radius``, each link cylinder's ends and centre
+    with its radius).  Used by the planner and by the MPC (which tracks a plan within its bounds)."""
 
     def __init__(self, problem, model, settings):
         self.problem, self.model, self.s = problem, model, settings
@@ -168,7 +168,20 @@ class PathConstraints:
         for j, ko in enumerate(s.keep_out):
             d = self.points(x) - ca.DM(ko.center)
             out.append((f"keep-out {j}", ca.sum1(d * d).T, (ko.radius + self.point_radii) ** 2, np.inf))
+        for j, bx in enumerate(s.keep_out_box):
+            out.append((f"keep-out box {j}", self.box_measure(x, bx), 1.0, np.inf))
         return out
+
+    def box_measure(self, x, box):
+        """Per point (vehicle, link cylinder points): ``sum_i ((p_i - c_i) / a_i)^8`` with
+        ``a_i = 3^(1/8) (h_i + r)``, ``r`` the point's radius.  The superellipsoid
+        ``measure <= 1`` contains the box grown by ``r`` on every side (its corners lie on the
+        boundary), so ``measure >= 1`` keeps each point's sphere out of the box; smooth, unlike
+        the box's own distance, and at most 15 % conservative (at the face centres)."""
+        d = self.points(x) - ca.DM(box.center)
+        k = 3.0 ** 0.125
+        a = k * (np.asarray(box.half_size)[:, None] + self.point_radii[None, :])
+        return ca.sum1((d / ca.DM(a)) ** 8).T
 
 
 class Planner:

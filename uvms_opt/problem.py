@@ -325,7 +325,7 @@ def _field_names() -> frozenset:
 
     from . import mpc_settings as ms
 
-    for cls in (ps.PlanSettings, ps.KeepOut, ps.EEWaypoint, ms.MPCSettings, ms.MPCWeights, ss.SweepSettings,
+    for cls in (ps.PlanSettings, ps.KeepOut, ps.KeepOutBox, ps.EEWaypoint, ms.MPCSettings, ms.MPCWeights, ss.SweepSettings,
                 ss.Distribution):
         names.update(f.name for f in dataclasses.fields(cls))
     names.update({"initial", "eta", "q", "start", "goal", "bounds", "eta_tolerance", "end_effector",
