@@ -125,3 +125,22 @@ def test_minimum_time_is_shorter_than_the_fixed_horizon():
     assert 1.0 < plan.horizon < p.plan.horizon - 1.0, plan.horizon
     assert np.allclose(np.diff(plan.t), plan.horizon / KNOTS)
     assert np.linalg.norm(plan.end_effector[-1] - s.goal_end_effector) <= s.goal_end_effector_tolerance + 1e-6
+
+
+def test_plan_goes_around_a_keep_out_box():
+    """A box across half of the straight path of the default plan (20 knots, ipopt): the plan
+    converges and keeps the vehicle's sphere out of it at every knot."""
+    import dataclasses as dc
+
+    from uvms_opt.plan_settings import KeepOutBox
+
+    p = uvms_opt.load_problem()
+    c, h = np.array([1.0, 0.4, 0.15]), np.array([0.1, 0.2, 0.1])
+    p = dc.replace(p, plan=dc.replace(p.plan, keep_out_box=(KeepOutBox(c, h),)))
+    plan = Planner(p, solver="ipopt", knots=KNOTS).solve()
+    assert plan.converged and plan.stats["max_constraint_violation"] < 1e-6
+    d = np.linalg.norm(np.maximum(np.abs(plan.eta[:, :3] - c) - h, 0.0), axis=1)
+    assert d.min() >= p.plan.vehicle_radius - 1e-6
+    # without the box the straight path would have come closer than that
+    free = Planner(uvms_opt.load_problem(), solver="ipopt", knots=KNOTS).solve()
+    assert np.linalg.norm(np.maximum(np.abs(free.eta[:, :3] - c) - h, 0.0), axis=1).min() < p.plan.vehicle_radius

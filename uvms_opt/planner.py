@@ -173,7 +173,7 @@ class PathConstraints:
         return out
 
     def box_measure(self, x, box):
-        """Per point (vehicle, link cylinder points): ``sum_i ((p_i - c_i) / a_i)^8`` with
+        """Per point (vehicle, link cylinder points): ``(sum_i ((p_i - c_i) / a_i)^8)^(1/8)`` with
         ``a_i = 3^(1/8) (h_i + r)``, ``r`` the point's radius.  The superellipsoid
         ``measure <= 1`` contains the box grown by ``r`` on every side (its corners lie on the
         boundary), so ``measure >= 1`` keeps each point's sphere out of the box; smooth, unlike
@@ -181,7 +181,9 @@ class PathConstraints:
         d = self.points(x) - ca.DM(box.center)
         k = 3.0 ** 0.125
         a = k * (np.asarray(box.half_size)[:, None] + self.point_radii[None, :])
-        return ca.sum1((d / ca.DM(a)) ** 8).T
+        # the 8-norm itself (homogeneous of degree 1: far better scaled for the solvers than
+        # its 8th power: 53 against 412 ipopt iterations on the test plan)
+        return (ca.sum1((d / ca.DM(a)) ** 8) ** 0.125).T
 
 
 class Planner:
