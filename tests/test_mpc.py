@@ -474,3 +474,26 @@ def test_mpc_keeps_the_vehicle_out_of_a_plan_keep_out_box(problem, tmp_path):
         dist[ctrl] = _box_distance(eta[:, :3], c, h).min()
     assert dist["fbl"] == 0.0  # FBL drives through the box
     assert dist["mpc"] > r - 2e-3, dist
+
+
+def test_nlp_duals_shift_one_stage(problem):
+    """The NLP path's multipliers warm start: each stage's gap, control-bound and state-bound
+    rows take the next stage's values; the start constraint and the last stage keep theirs."""
+    from uvms_opt.mpc import _NLPSolver
+
+    c = controller(problem, horizon=4, mode="converged", solver="ipopt")
+    nlp = _NLPSolver(c)
+    ng = nlp.opti.ng
+    lam = np.arange(ng, dtype=float)
+    out = nlp.shift_duals(lam)
+    b = nlp.blocks
+    for k in range(len(b) - 1):
+        assert np.array_equal(out[b[k][0]], lam[b[k + 1][0]])  # gaps
+        assert np.array_equal(out[b[k][1]], lam[b[k + 1][1]])  # control bounds
+        if k > 0:
+            assert np.array_equal(out[b[k][2]], lam[b[k + 1][2]])  # state bounds
+    assert np.array_equal(out[b[-1][2]], lam[nlp.final_state_rows])
+    assert np.array_equal(out[b[-1][0]], lam[b[-1][0]]) and np.array_equal(out[b[-1][1]], lam[b[-1][1]])
+    rows = np.concatenate([np.r_[g, u, s] for g, u, s in b] + [nlp.final_state_rows])
+    start = np.setdiff1d(np.arange(ng), rows)
+    assert len(start) == c.nx and np.array_equal(out[start], lam[start])  # x0 == measured

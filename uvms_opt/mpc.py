@@ -660,6 +660,8 @@ class MPCController:
 
 #: m/s, the smoothing of |v| in the damping of the fatrop / ipopt path (see UVMSModel)
 NLP_ABS_EPS = 1e-3
+#: ipopt starts from the shifted previous multipliers (``warm_start_init_point``)
+NLP_WARM_DUALS = True
 #: interior-point iterations allowed per solve at least (``max_iterations`` counts SQP steps)
 NLP_MIN_ITERATIONS = 100
 
@@ -706,16 +708,25 @@ class _NLPSolver:
         Z = U
         U = [z * sc for z in Z]
         J = 0
+        self.blocks = []  # per stage: the rows of (gap, control bounds, state bounds) in g
         for k in range(N):
             J += 0.5 * ca.sumsqr(res(X[k], U[k], self.P[:, k], self.V[:, k], self.A[:, k], cur, ca.DM(m.w_stage), self.d)[0])
+            r0 = opti.ng
             opti.subject_to(X[k + 1] == F(X[k], U[k]))  # the gap first, then the stage's path constraints
+            gap = np.arange(r0, opti.ng)
             if k == 0:
                 opti.subject_to(X[0] - self.x0 == 0)
+            r1 = opti.ng
             opti.subject_to(opti.bounded(ca.DM(m.lb_u / m.u_scale), Z[k], ca.DM(m.ub_u / m.u_scale)))
+            ub = np.arange(r1, opti.ng)
+            r2 = opti.ng
             if k > 0:
                 self._state_bounds(opti, m, X[k])
+            self.blocks.append((gap, ub, np.arange(r2, opti.ng)))
         J += 0.5 * ca.sumsqr(res(X[N], U[N - 1], self.P[:, N], self.V[:, N], self.A[:, N], cur, ca.DM(m.w_term), self.d)[0])
+        r2 = opti.ng
         self._state_bounds(opti, m, X[N])
+        self.final_state_rows = np.arange(r2, opti.ng)
         opti.minimize(J)
         tol = s.tolerance
         it = max(s.max_iterations, NLP_MIN_ITERATIONS)
@@ -724,11 +735,29 @@ class _NLPSolver:
                     "fatrop": {"print_level": int(os.environ.get("UVMS_OPT_FATROP_PRINT", "0")), "tol": tol, "max_iter": it}}
         else:
             opts = {"expand": True, "print_time": False,
-                    "ipopt": {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": it}}
+                    "ipopt": {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": it,
+                              "warm_start_init_point": "yes" if NLP_WARM_DUALS else "no",
+                              "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,
+                              **({"mu_init": 1e-5} if NLP_WARM_DUALS else {})}}
         opti.solver(s.solver, opts)
         self.opti, self.X, self.Z, self.J = opti, X, Z, J
         self.lam = None
         self.bounds = (m.lb_u, m.ub_u)
+
+    def shift_duals(self, lam, stages: int = 1):
+        """The multipliers of the previous solve moved ``stages`` stages earlier (gap, control
+        and state-bound rows of stage k+s to stage k; the last stages and the start keep theirs)."""
+        out = lam.copy()
+        N = len(self.blocks)
+        for k in range(N - stages):
+            for j, (a, b) in enumerate(zip(self.blocks[k], self.blocks[k + stages])):
+                if j == 2 and k == 0:
+                    continue  # stage 0 has no state bounds
+                if len(a) == len(b):
+                    out[a] = lam[b]
+        if N - stages >= 1 and len(self.blocks[N - stages][2]) == len(self.final_state_rows):
+            out[self.blocks[N - stages][2]] = lam[self.final_state_rows]
+        return out
 
     @staticmethod
     def _state_bounds(opti, m, x):
@@ -738,8 +767,9 @@ class _NLPSolver:
             for _, e, a, b in m._path_constraints(x, nonlinear_only=True):
                 opti.subject_to(opti.bounded(a, e, b))
 
-    def solve(self, x0, X, U, P, V, A):
-        """``(ok, X, U, iterations, cost)`` from the guess ``(X, U)``."""
+    def solve(self, x0, X, U, P, V, A, shift: int = 1):
+        """``(ok, X, U, iterations, cost)`` from the guess ``(X, U)`` (already shifted) and the
+        previous multipliers shifted by ``shift`` stages."""
         opti, m = self.opti, self.mpc
         lb, ub = m.lb_u, m.ub_u
         if (lb != self.bounds[0]).any() or (ub != self.bounds[1]).any():  # a thruster failed: rebuild
@@ -756,7 +786,8 @@ class _NLPSolver:
             opti.set_initial(self.X[k], X[k])
             if k < m.N:
                 opti.set_initial(self.Z[k], np.clip(U[k], lb, ub) / m.u_scale)
-        opti.set_initial(opti.lam_g, self.lam if self.lam is not None else np.zeros(opti.ng))
+        lam = np.zeros(opti.ng) if self.lam is None else self.shift_duals(self.lam, shift)
+        opti.set_initial(opti.lam_g, lam)
         try:
             sol = opti.solve_limited()
             st = opti.stats()
