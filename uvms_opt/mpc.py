@@ -324,15 +324,15 @@ class MPCController:
         self._sx = {"ode": ode, "residual": residual}
         self._nlp = None
         path = self._nonlinear_bounds(problem, model)
-        stage = [ode_jac, ode, residual] + ([path] if path is not None else [])
         if compile:
-            fns, self.compiled, _ = compile_functions(stage, "uvms_mpc_stage")
-            stage = [fns[f.name()] for f in stage]
+            fns, self.compiled, _ = compile_functions([ode_jac, ode, residual], "uvms_mpc_stage")
+            ode_jac, ode, residual = fns["mpc_ode_jac"], fns["mpc_ode"], fns["mpc_residual"]
+            if path is not None:  # a library of its own: keep-out zones do not recompile the dynamics
+                path = compile_functions([path], "uvms_mpc_path")[0]["mpc_path"]
         else:
             self.compiled = False
-        ode_jac, ode, residual = stage[:3]
         N = self.N
-        self._path = FastFunction(stage[3].map(N), batch=N) if path is not None else None
+        self._path = FastFunction(path.map(N), batch=N) if path is not None else None
         self._ode_jac = FastFunction(ode_jac.map(N), batch=N)
         self._ode = FastFunction(ode.map(N), batch=N)
         self._ode1 = FastFunction(ode)  # one state: the disturbance observer's prediction
