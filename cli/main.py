@@ -104,6 +104,19 @@ SIMULATION_KEYS = ("rms_position_error_m", "rms_attitude_error_rad", "rms_joint_
                    "controller_step_us_median", "allocation_step_us_median")
 
 
+def _plan_for(problem, path):
+    """The plan file ``--plan`` (None without one), checked against the problem."""
+    if path is None:
+        return None
+    from uvms_opt.errors import UVMSError
+    from uvms_opt.plan_io import load_plan
+
+    plan = load_plan(path)
+    if plan.q.shape[1] != problem.n_joints:
+        raise UVMSError(f"--plan: {path} has {plan.q.shape[1]} joints, the problem {problem.n_joints}")
+    return plan
+
+
 def cmd_simulate(args) -> int:
     from uvms_opt import load_problem
     from uvms_opt.closed_loop import CONTROLLERS, simulate
@@ -114,13 +127,7 @@ def cmd_simulate(args) -> int:
     if args.duration is not None and not args.duration > 0:
         raise UVMSError(f"--duration: must be positive, got {args.duration:g}")
     problem = load_problem(args.problem)
-    plan = None
-    if args.plan is not None:
-        from uvms_opt.plan_io import load_plan
-
-        plan = load_plan(args.plan)
-        if plan.q.shape[1] != problem.n_joints:
-            raise UVMSError(f"--plan: {args.plan} has {plan.q.shape[1]} joints, the problem {problem.n_joints}")
+    plan = _plan_for(problem, args.plan)
     bar = _bar(not args.json, "simulate")
     try:
         s = simulate(problem, controller=args.controller, duration=args.duration, out=args.out, progress=bar,
@@ -237,11 +244,7 @@ def cmd_compare(args) -> int:
     if args.duration is not None and not args.duration > 0:
         raise UVMSError(f"--duration: must be positive, got {args.duration:g}")
     problem = load_problem(args.problem)
-    plan = None
-    if args.plan is not None:
-        from uvms_opt.plan_io import load_plan
-
-        plan = load_plan(args.plan)
+    plan = _plan_for(problem, args.plan)
     out = None
     if args.out is not None:
         out = args.out

@@ -243,7 +243,8 @@ def rk4_sensitivities(ode_jac, X, U, h: float, steps: int):
 
 
 def rk4_map(ode, X, U, h: float, steps: int):
-    """``x_next`` (N, nx) of every interval with a mapped ``ode(x, u, ...) -> x_dot``."""
+    """``x_next`` (N, nx) of every interval with a mapped ``ode(x, u, ...) -> x_dot`` (or of one
+    state (nx,) with an unmapped one)."""
     dt = h / steps
     ode.inputs[1][:] = U
     x = X.copy()
@@ -425,18 +426,7 @@ class MPCController:
         if dt_obs <= 0:
             return
         steps = self.s.integrator_steps * max(1, int(round(dt_obs / self.h)))
-        hs = dt_obs / steps
-        f = self._ode1
-        f.inputs[1][:] = u_prev
-        x = x_prev.copy()
-        for _ in range(steps):
-            acc, k = np.zeros_like(x), None
-            for c, wgt in ((0.0, 1.0), (0.5, 2.0), (0.5, 2.0), (1.0, 1.0)):
-                f.inputs[0][:] = x if k is None else x + c * hs * k
-                f.eval()
-                k = f.outputs[0].copy()
-                acc += wgt * k
-            x = x + hs / 6 * acc
+        x = rk4_map(self._ode1, x_prev, u_prev, dt_obs, steps)
         n6 = 6 + self.n
         ez = x0[n6:] - x[n6:]
         q = x0[6:n6]
