@@ -144,3 +144,20 @@ def test_plan_goes_around_a_keep_out_box():
     # without the box the straight path would have come closer than that
     free = Planner(uvms_opt.load_problem(), solver="ipopt", knots=KNOTS).solve()
     assert np.linalg.norm(np.maximum(np.abs(free.eta[:, :3] - c) - h, 0.0), axis=1).min() < p.plan.vehicle_radius
+
+
+def test_mpc_with_a_perfect_model_tracks_the_plan_within_5mm(fatrop_plan):
+    """Issue 5's first check on a real plan: the planner's default plan (fatrop, 50 knots)
+    tracked by the MPC with plant = model and no disturbance."""
+    import dataclasses as dc
+
+    from uvms_opt.closed_loop import simulate
+
+    _, out = fatrop_plan
+    p = uvms_opt.load_problem()
+    sc = dc.replace(p.scenario, added_mass_error=0.0, damping_error=0.0, vortex_shedding=False,
+                    sigma_c=np.zeros(6), current_variation=0.0)
+    s = simulate(dc.replace(p, scenario=sc), controller="mpc", plan=load_plan(out))
+    assert s["status"] == "finished" and s["reference"] == "plan" and s["failed_steps"] == 0
+    assert s["rms_end_effector_error_m"] < 0.005, s
+    assert s["command_bound_violation"] <= 1e-9
