@@ -497,3 +497,25 @@ def test_nlp_duals_shift_one_stage(problem):
     rows = np.concatenate([np.r_[g, u, s] for g, u, s in b] + [nlp.final_state_rows])
     start = np.setdiff1d(np.arange(ng), rows)
     assert len(start) == c.nx and np.array_equal(out[start], lam[start])  # x0 == measured
+
+
+def test_mpc_run_file_has_one_message_per_solve(problem, tmp_path, monkeypatch):
+    from uvms_opt.log import read_run
+
+    real = MPCController.solve
+    calls = {"n": 0}
+
+    def flaky(self, t, x0):
+        calls["n"] += 1
+        if calls["n"] == 5:
+            self.fail_next = 1
+        return real(self, t, x0)
+
+    monkeypatch.setattr(MPCController, "solve", flaky)
+    s = simulate(problem, controller="mpc", duration=1.0, out=tmp_path / "m.mcap")
+    m = read_run(tmp_path / "m.mcap").topic("/mpc")
+    assert len(m["solve_ms"]) == s["solver_steps"] == 20
+    assert np.median(m["solve_ms"]) == pytest.approx(s["solver_step_ms_median"], rel=1e-9)
+    assert m["failed"].sum() == s["failed_steps"] == 1 and m["failed"][4] == 1.0
+    assert m["disturbance"].shape == (20, problem.model.nv) and np.all(np.isfinite(m["disturbance"]))
+    assert np.allclose(np.diff(m.t), 1.0 / problem.mpc.rate)

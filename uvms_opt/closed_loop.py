@@ -199,6 +199,8 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
     wall0 = time.perf_counter()
     try:
         chans = _channels(logctx, n, n_thr) if logctx else None
+        mpc_log = _mpc_channel(logctx, nominal.nv) if (logctx and mpc) else None
+        logged_solves = 0
         if logctx:
             scene = Scene(logctx, problem)
             scene.static(0.0, *(waypoint_scene(problem) if plan is None else plan_scene(plan)))
@@ -239,6 +241,12 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
                     scene.write(t, state.q, state.eta)
                 if progress:
                     progress(k / steps, t, time.perf_counter() - wall0)
+            if mpc_log is not None and len(ctrl.stats.solve_time_s) > logged_solves:
+                logged_solves = len(ctrl.stats.solve_time_s)
+                st = ctrl.stats
+                mpc_log.write(t, {"solve_ms": st.solve_time_s[-1] * 1e3, "iterations": float(st.iterations[-1]),
+                                  "cost": st.cost[-1], "failed": float(st.failed[-1]),
+                                  "disturbance": ctrl.d_hat, "qp_rows": float(getattr(ctrl, "qp_rows", 0))})
             state = sim.step(applied)
     except DivergenceError as err:
         status = f"diverged: {err}"
@@ -338,6 +346,17 @@ def _channels(log, n, n_thr):
                                                                               "allocation_us": "us"})),
     }
     return s
+
+
+def _mpc_channel(log, nv):
+    """``/mpc``: one message per OCP solve."""
+    return log.channel("/mpc", "uvms.MPCSolve", array_schema(
+        {"solve_ms": None, "iterations": None, "cost": None, "failed": None, "disturbance": nv, "qp_rows": None},
+        "One MPC update",
+        {"solve_ms": "ms, wall time of the update", "iterations": "SQP (or NLP) iterations",
+         "cost": "1/2 sum of squared residuals at the last linearisation", "failed": "1 if the solve failed "
+         "(the shifted previous solution was applied)", "disturbance": "observer estimate, body wrench at CO "
+         "[N, N m] then joint torques N m", "qp_rows": "state-constraint rows in the last QP"}))
 
 
 def _log_step(ch, t, state, r, cmd, a, ee_err, ctrl_s, alloc_s):
