@@ -519,3 +519,17 @@ def test_mpc_run_file_has_one_message_per_solve(problem, tmp_path, monkeypatch):
     assert m["failed"].sum() == s["failed_steps"] == 1 and m["failed"][4] == 1.0
     assert m["disturbance"].shape == (20, problem.model.nv) and np.all(np.isfinite(m["disturbance"]))
     assert np.allclose(np.diff(m.t), 1.0 / problem.mpc.rate)
+
+
+def test_report_of_an_mpc_run_plots_its_solves(problem, tmp_path):
+    from uvms_opt.log import read_run
+    from uvms_opt.report import load_result, report
+
+    simulate(problem, controller="mpc", duration=1.0, out=tmp_path / "m.mcap")
+    simulate(problem, controller="fbl", duration=1.0, out=tmp_path / "f.mcap")
+    r = load_result(tmp_path / "m.mcap")
+    m = read_run(tmp_path / "m.mcap").topic("/mpc")
+    assert np.array_equal(r.solves[0], m.t) and np.array_equal(r.solves[1], m["solve_ms"])
+    assert load_result(tmp_path / "f.mcap").solves is None
+    files = [p.name for p in report([tmp_path / "f.mcap", tmp_path / "m.mcap"], tmp_path / "rep")]
+    assert "timing.png" in files

@@ -16,7 +16,7 @@ end_effector_path.png  end-effector path in 3D and from above (NED m), reference
 tracking_errors.png    position, attitude, joint/task and end-effector errors      run
 thrusters.png          each thruster's force (N) with its limits                   run, plan
 joints.png             joint angles (rad) and torques (N m) with their limits      run, plan
-timing.png             every field of ``/timing`` per step (us)                    run
+timing.png             every field of ``/timing`` per step (us), MPC solves (ms)   run
 =====================  ==========================================================  =========
 
 The folder is written completely or not at all: everything goes to a hidden sibling folder
@@ -80,6 +80,7 @@ class Result:
         task errors of ``fbl_task``), ``end_effector`` m.
     timing : dict of str to (k,) arrays, or None
         Every field of a run's ``/timing`` topic (us).
+    solves : (times s, solve ms) of an MPC run's ``/mpc`` topic, or None
     """
 
     path: Path
@@ -99,6 +100,7 @@ class Result:
     joint_torque: np.ndarray
     errors: dict | None
     timing: dict | None
+    solves: tuple | None = None
 
 
 def load_result(path) -> Result:
@@ -137,7 +139,7 @@ def load_result(path) -> Result:
             label = f"{run.summary.get('controller', 'run')} ({path.name})"
             return Result(path, kind, label, run.summary, problem, st.t, st["eta"], ref["eta"], st["q"], ref["q"],
                           ee, ee_ref, ef.t, ef["thrust"], ef["joint_torque"], errors,
-                          {k: v for k, v in tm.fields.items() if v.dtype.kind == "f"})
+                          {k: v for k, v in tm.fields.items() if v.dtype.kind == "f"}, _solves(run))
         st, ef, ee = run.topic("/plan/state"), run.topic("/plan/effort"), run.topic("/plan/end_effector")
     except KeyError as e:
         raise ReportError(f"{path}: a {kind} file without the topic it needs ({e.args[0]})") from None
@@ -272,15 +274,33 @@ def _joints_figure(results, colors):
     return fig
 
 
+def _solves(run):
+    """``(t, solve_ms)`` of the ``/mpc`` topic (MPC runs), else None."""
+    try:
+        m = run.topic("/mpc")
+    except (KeyError, ValueError, LookupError):
+        return None
+    return (m.t, m["solve_ms"]) if len(m.t) else None
+
+
 def _timing_figure(results, colors):
     fields = list(dict.fromkeys(k for r in results if r.timing for k in r.timing))
+    mpc = any(r.solves is not None for r in results)
     fig = _figure()
-    axes = fig.subplots(len(fields), 1, sharex=True, squeeze=False).ravel()
+    axes = fig.subplots(len(fields) + mpc, 1, sharex=True, squeeze=False).ravel()
     for ax, f in zip(axes, fields):
         for r, c in zip(results, colors):
             if r.timing and f in r.timing:
                 ax.plot(r.t, r.timing[f], ".", ms=2, color=c, label=r.label)
         ax.set_ylabel(f)
+        ax.set_yscale("log")
+        ax.grid(True, which="both")
+    if mpc:  # one point per OCP update, in ms
+        ax = axes[len(fields)]
+        for r, c in zip(results, colors):
+            if r.solves is not None:
+                ax.plot(r.solves[0], r.solves[1], ".", ms=3, color=c, label=r.label)
+        ax.set_ylabel("MPC solve [ms]")
         ax.set_yscale("log")
         ax.grid(True, which="both")
     axes[0].set_title("compute time per logged step [us]")
