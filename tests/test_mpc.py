@@ -270,6 +270,7 @@ def test_failed_solve_keeps_the_shifted_previous_solution(problem):
     ('[plan]\n', '[mpc]\nmode = "rti"\nsolver = "fatrop"\n\n[plan]\n', "mpc.solver"),
     ('[plan]\n', '[mpc]\nhorizon = 0\n\n[plan]\n', "mpc.horizon"),
     ('[plan]\n', '[mpc]\nrate = -1\n\n[plan]\n', "mpc.rate"),
+    ('[plan]\n', '[mpc]\nrate = 30.0\n\n[plan]\n', "mpc.rate"),  # 1/30 s is not a whole number of ms
     ('[plan]\n', '[mpc]\nweights = { eta = [1, 2] }\n\n[plan]\n', "mpc.weights.eta"),
     ('[plan]\n', '[mpc]\nhorizn = 10\n\n[plan]\n', "mpc.horizn"),
     ('[plan.bounds]\n', '[[plan.keep_out_box]]\ncenter = [1, 0, 0]\nhalf_size = [0.1, 0, 0.1]\n\n[plan.bounds]\n',

@@ -85,8 +85,9 @@ def _unit(t, key, default):
     return v
 
 
-def parse_mpc(t, n_joints: int) -> MPCSettings:
-    """Parse a ``[mpc]`` table (an empty table gives the defaults)."""
+def parse_mpc(t, n_joints: int, control_rate: float | None = None) -> MPCSettings:
+    """Parse a ``[mpc]`` table (an empty table gives the defaults); with the scenario's
+    ``control_rate`` (Hz) the MPC period must be a whole number of control periods."""
     mode = t.string("mode", "rti", choices=MPC_MODES)
     solver = t.string("solver", "sqp", choices=MPC_SOLVERS)
     if mode == "rti" and solver != "sqp":
@@ -113,5 +114,10 @@ def parse_mpc(t, n_joints: int) -> MPCSettings:
                     tolerance=t.number("tolerance", 1e-6, positive=True),
                     state_constraints=t.boolean("state_constraints", True),
                     observer_gain=_unit(t, "observer_gain", 0.3), weights=w)
+    if control_rate is not None:
+        ratio = control_rate / s.rate
+        if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+            t.fail("rate", f"the MPC period 1/{s.rate:g} s must be a whole number of control periods "
+                           f"(scenario.control_rate = {control_rate:g} Hz)")
     t.finish()
     return s

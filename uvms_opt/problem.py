@@ -602,7 +602,7 @@ def parse_problem(data: dict, *, file: str = "<dict>", text: str = "") -> Proble
     )
     from .mpc_settings import parse_mpc
 
-    settings["mpc"] = parse_mpc(top.table("mpc", {}), len(man.links))
+    settings["mpc"] = parse_mpc(top.table("mpc", {}), len(man.links), settings["scenario"].control_rate)
     if top.has("plan"):
         from .plan_settings import parse_plan
 
