@@ -340,7 +340,8 @@ class MPCController:
         self._ode1.inputs[2][:] = self.current
         self._mass = model.compiled(compile=compile).mass_matrix if compile else None
         self.d_hat = np.zeros(self.nv)  # estimated generalized-force disturbance (body wrench at CO, joint N m)
-        self._last = None  # (x0, u0) of the previous solve, for the observer
+        self._last = None  # (t, x0, u0) of the previous solve: the shift and the observer
+        self._shift = 1  # stages the guess moved since the previous solve
         self._res = FastFunction(residual.map(N + 1), batch=N + 1)
         for f in (self._ode_jac, self._ode):
             f.inputs[2][:] = self.current
@@ -473,7 +474,7 @@ class MPCController:
                 self.fail_next -= 1
                 ok = False
             else:
-                ok, X, U, iters, cost = self._nlp.solve(self._x0, X, U, P, V, A)
+                ok, X, U, iters, cost = self._nlp.solve(self._x0, X, U, P, V, A, shift=self._shift)
             max_it = 0
         while iters < max_it:
             iters += 1
@@ -495,7 +496,6 @@ class MPCController:
         self.stats.iterations.append(iters)
         self.stats.failed.append(not ok)
         self.stats.cost.append(cost)
-        self._last_t = t
         self._last = (t, x0.copy(), np.clip(self.U[0], self.lb_u, self.ub_u).copy())
         return self.U[0]
 
@@ -512,7 +512,8 @@ class MPCController:
             self._res.eval()
             self.U = np.clip(self._res.outputs[3][:N], self.lb_u, self.ub_u)
         else:
-            shift = (t - self._last_t) / h
+            shift = (t - self._last[0]) / h
+            self._shift = max(1, int(round(shift)))
             if abs(shift - round(shift)) < 1e-9:
                 s = int(round(shift))
                 if s > 0:
@@ -520,7 +521,7 @@ class MPCController:
                     self.U = np.vstack([self.U[s:], np.repeat(self.U[-1:], min(s, N), axis=0)])[:N]
             else:
                 tk = np.arange(N + 1) * h
-                tn = np.minimum(tk + (t - self._last_t), tk[-1])
+                tn = np.minimum(tk + (t - self._last[0]), tk[-1])
                 self.X = np.array([np.interp(tn, tk, c) for c in self.X.T]).T
                 iu = np.minimum((tn[:N] / h).astype(int), N - 1)
                 self.U = self.U[iu]
@@ -626,26 +627,12 @@ class MPCController:
 
     def rollout(self, x0, U):
         """States (N+1, nx) from ``x0`` under the controls ``U`` (N, nu) with the MPC's own
-        discretisation (for tests and diagnostics)."""
-        N = self.N
-        m = self.s.integrator_steps
-        dt = self.h / m
-        X = np.zeros((N + 1, self.nx))
+        discretisation and disturbance estimate (for tests and diagnostics)."""
+        X = np.zeros((self.N + 1, self.nx))
         X[0] = x0
-        for k in range(N):
-            x = X[k]
-            for _ in range(m):
-                k1 = self._ode1(x, U[k])
-                k2 = self._ode1(x + 0.5 * dt * k1, U[k])
-                k3 = self._ode1(x + 0.5 * dt * k2, U[k])
-                k4 = self._ode1(x + dt * k3, U[k])
-                x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            X[k + 1] = x
+        for k in range(self.N):
+            X[k + 1] = rk4_map(self._ode1, X[k], U[k], self.h, self.s.integrator_steps)
         return X
-
-    def _ode1(self, x, u):
-        tau = np.concatenate([self.Bmat @ u[:self.n_thr], u[self.n_thr:]])
-        return np.asarray(self.model.state_derivative(x, tau, self.current), float).ravel()
 
 
 #: m/s, the smoothing of |v| in the damping of the fatrop / ipopt path (see UVMSModel)

@@ -73,8 +73,9 @@ class PIDGains:
 
 @dataclass(frozen=True)
 class ControllerSettings:
-    """Feedback-linearising controller of Section 3: ``type`` "fbl" (vehicle pose + joints)
-    or "fbl_task" (vehicle pose + end-effector task, Eq. (19))."""
+    """The ``[controller]``: ``type`` "fbl" (feedback linearisation of Section 3, vehicle pose +
+    joints), "fbl_task" (vehicle pose + end-effector task, Eq. (19)) or "mpc" (the ``[mpc]``
+    controller); the gains are those of the two feedback-linearising laws."""
 
     type: str = "fbl"
     vehicle: PIDGains | None = None
