@@ -651,7 +651,12 @@ class _NLPSolver:
     solve is warm-started from the shifted previous primal and dual solution."""
 
     def __init__(self, mpc):
-        self.mpc = m = mpc
+        self.mpc = mpc
+        self._build()
+
+    def _build(self):
+        """The Opti NLP for the controller's current bounds (again after a thruster failure)."""
+        m = self.mpc
         N, nx, nu, n6 = m.N, m.nx, m.nu, 6 + m.n
         s = m.s
         opti = ca.Opti()
@@ -719,7 +724,7 @@ class _NLPSolver:
         opti.solver(s.solver, opts)
         self.opti, self.X, self.Z, self.J = opti, X, Z, J
         self.lam = None
-        self.bounds = (m.lb_u, m.ub_u)
+        self.bounds = (m.lb_u.copy(), m.ub_u.copy())
 
     def shift_duals(self, lam, stages: int = 1):
         """The multipliers of the previous solve moved ``stages`` stages earlier (gap, control
@@ -750,7 +755,7 @@ class _NLPSolver:
         opti, m = self.opti, self.mpc
         lb, ub = m.lb_u, m.ub_u
         if (lb != self.bounds[0]).any() or (ub != self.bounds[1]).any():  # a thruster failed: rebuild
-            self.__init__(m)
+            self._build()
             opti = self.opti
         opti.set_value(self.x0, x0)
         opti.set_value(self.d, m.d_hat)
