@@ -30,15 +30,20 @@ def _fine_trajectory(m, x0, tau, current, T, steps=4000):
     return np.array(xs), dt
 
 
-def test_collocation_step_converges_to_the_true_solution(planner):
+@pytest.mark.parametrize("degree, scheme, order, max_error", [(2, "radau", 3, 2e-4), (3, "radau", 5, 2e-5)])
+def test_collocation_step_converges_to_the_true_solution(degree, scheme, order, max_error):
     """Solve one interval's implicit collocation equations (Newton) for a held force: the end
     state approaches the fine integration of the forward model at high order in h (the
     implicit RNEA form and the forward dynamics describe the same motion).  The light, heavily
     damped Alpha 5 links have time constants of a few 10 ms, so the asymptotic order shows
     only for h of that size."""
     import casadi as ca
+    from dataclasses import replace
 
-    p, m = planner.problem, planner.model
+    p = uvms_opt.load_problem()
+    planner = Planner(p, settings=replace(p.plan, collocation_degree=degree, collocation_scheme=scheme, compile=False),
+                      knots=4)
+    m = planner.model
     n = m.n_joints
     rng = np.random.default_rng(0)
     x0 = np.r_[0.1, -0.2, 1.0, 0.05, -0.03, 0.3, p.scenario.initial_q, rng.uniform(-0.2, 0.2, m.nv)]
@@ -55,8 +60,10 @@ def test_collocation_step_converges_to_the_true_solution(planner):
         xs, _ = _fine_trajectory(m, x0, tau, planner.s.current, h, steps=2000)
         errs.append(np.abs(end - xs[-1]).max())
         assert np.abs(np.array(planner.Col(x0, wsol, u, h))).max() < 1e-9
-    assert errs[1] < 2e-5, errs
-    assert errs[0] / errs[1] > 16, errs  # at least 4th order (Radau d = 3 is 5th, Legendre 6th)
+    assert errs[1] < max_error, errs
+    # the global order 2d - 1 of Radau IIA is at least the local error's order (2d - 1 + 1 at
+    # the end of one step); asked for here: better than 2^(order - 0.5) per halving
+    assert errs[0] / errs[1] > 2 ** (order - 0.5), errs
 
 
 def test_rk4_step_matches_fine_integration(planner):
@@ -77,3 +84,53 @@ def test_initial_guess_respects_bounds_and_starts_at_the_start(planner):
     assert np.allclose(X[0, :6], s.start_eta) and np.allclose(X[0, 6:6 + planner.n], s.start_q)
     assert np.allclose(X[-1, :6], s.goal_eta)
     assert np.all(U >= planner.lb_u - 1e-12) and np.all(U <= planner.ub_u + 1e-12)
+
+
+def test_compiled_derivatives_match_casadi_ad():
+    """``with_derivatives``: the compiled function's Jacobian, reverse derivative and
+    Jacobian of the reverse derivative (what CasADi uses for the Lagrangian Hessian) equal
+    CasADi's own AD of the SX function, block by block and with the same signatures."""
+    import casadi as ca
+    from uvms_opt.compiled import compile_functions, with_derivatives
+
+    x, u = ca.SX.sym("x", 3), ca.SX.sym("u", 2)
+    f = ca.Function("toy_stage", [x, u], [ca.vertcat(ca.sin(x[0]) * u[0] + x[1] ** 3, x[2] * ca.exp(u[1]) * x[0]),
+                                          ca.sumsqr(x) * u[1]], ["x", "u"], ["r", "c"])
+    loaded, ok, reason = compile_functions(with_derivatives(f), "uvms_test_derivatives", optimize="-O1")
+    assert ok, reason
+    fc = loaded["toy_stage"]
+    rng = np.random.default_rng(3)
+    for ref, got in ((f.jacobian(), fc.jacobian()), (f.reverse(1), fc.reverse(1)),
+                     (f.reverse(1).jacobian(), fc.reverse(1).jacobian())):
+        assert ref.name_in() == got.name_in() and ref.name_out() == got.name_out()
+        args = [rng.standard_normal(ref.sparsity_in(i).shape) for i in range(ref.n_in())]
+        for a, b in zip(ref.call(args), got.call(args)):
+            assert a.shape == b.shape
+            assert np.allclose(np.array(a), np.array(b), rtol=1e-12, atol=1e-12)
+
+
+def test_compiled_nlp_equals_the_expanded_one():
+    """The plan with compiled per-knot derivatives (the default) and with the NLP expanded
+    to SX take the same iterates to the same plan (20 knots), and a warm re-solve from a
+    start moved by a few cm reaches the cold solve's optimum from that start."""
+    from dataclasses import replace
+
+    p = uvms_opt.load_problem()
+    plans = {}
+    for compiled in (True, False):
+        pl = Planner(p, settings=replace(p.plan, compile=compiled), knots=20)
+        assert pl.compiled == compiled, pl.compile_reason
+        plans[compiled] = pl.solve()
+    a, b = plans[True], plans[False]
+    assert a.stats["iterations"] == b.stats["iterations"]
+    assert a.stats["objective"] == pytest.approx(b.stats["objective"], rel=1e-10)
+    assert np.abs(a.thrust - b.thrust).max() < 1e-8 and np.abs(a.eta - b.eta).max() < 1e-10
+    x0 = np.r_[p.plan.start_eta, p.plan.start_q, np.zeros(pl.nv)]
+    x0[:3] += [0.02, -0.02, 0.01]
+    x0[5] += 0.01
+    warm = pl.solve(warm_start=b, start_state=x0)
+    cold = pl.solve(start_state=x0)
+    assert warm.converged and cold.converged
+    assert np.allclose(warm.eta[0], x0[:6]) and np.allclose(cold.eta[0], x0[:6])
+    assert warm.stats["objective"] == pytest.approx(cold.stats["objective"], rel=1e-6)
+    assert warm.stats["iterations"] < cold.stats["iterations"]

@@ -184,28 +184,44 @@ def format_closed_loop(r: dict, alloc: dict) -> str:
     return "\n".join(lines)
 
 
-def plan_benchmarks(problem, knots=(50, 100), solvers=("fatrop", "ipopt"), progress=None) -> dict:
-    """Setup (NLP construction, first-solve symbolic derivatives), cold solve (from the Ruckig
-    guess, solver already built) and warm re-solve (primal and dual of the previous plan) of
-    the problem's [plan], per solver and number of knots.  Slow: minutes."""
+def plan_benchmarks(problem, knots=(50, 100), solvers=("fatrop", "ipopt"), repeats: int = 3, progress=None) -> dict:
+    """Per solver and number of knots: setup (NLP construction, compiling or loading the
+    per-knot derivatives, the solver's first build), the cold solve (from the Ruckig guess,
+    solver built), the warm re-solve of the same problem (previous primal and dual, small
+    barrier parameter) and the warm re-plan from a start moved by 2 cm and 0.01 rad (the
+    vehicle has drifted).  Medians of ``repeats`` solves each.  Slow: minutes."""
     from .planner import PlanFailed, Planner
 
     say = progress or (lambda s: None)
+    s = problem.plan
     out = {}
     for n in knots:
         for solver in solvers:
             say(f"plan, {solver}, N = {n}")
             t0 = time.perf_counter()
-            pl = Planner(problem, solver=solver, knots=n)
             row = {}
             try:
-                pl.solve()  # builds the solver and its derivatives
+                pl = Planner(problem, solver=solver, knots=n)
+                first = pl.solve()  # builds the solver
                 row["first_solve_s"] = time.perf_counter() - t0
-                cold = pl.solve()
-                warm = pl.solve(warm_start=cold)
-                row.update(cold_s=cold.stats["solve_time_s"], cold_iterations=cold.stats["iterations"],
-                           warm_s=warm.stats["solve_time_s"], warm_iterations=warm.stats["iterations"],
-                           objective=cold.stats["objective"], converged=True)
+                pl.solve(warm_start=first)  # builds the warm solver
+                moved = np.r_[s.start_eta, s.start_q, np.zeros(pl.nv)]
+                moved[:3] += [0.02, -0.02, 0.01]
+                moved[5] += 0.01
+                cold = [pl.solve() for _ in range(repeats)]
+                warm = [pl.solve(warm_start=cold[-1]) for _ in range(repeats)]
+                replan = [pl.solve(warm_start=cold[-1], start_state=moved) for _ in range(repeats)]
+
+                def med(plans, key):
+                    return float(np.median([p.stats[key] for p in plans]))
+
+                row.update(cold_s=med(cold, "solve_time_s"), cold_iterations=int(med(cold, "iterations")),
+                           warm_s=med(warm, "solve_time_s"), warm_iterations=int(med(warm, "iterations")),
+                           replan_s=med(replan, "solve_time_s"), replan_iterations=int(med(replan, "iterations")),
+                           objective=cold[-1].stats["objective"], compiled=pl.compiled, converged=True)
+                st = pl.last_stats
+                evals = sum(v for k, v in st.items() if k.startswith("t_wall_nlp"))
+                row["replan_evaluation_share"] = evals / max(replan[-1].stats["solve_time_s"], 1e-9)
             except PlanFailed as e:
                 row.update(converged=False, status=e.plan.stats["status"], first_solve_s=time.perf_counter() - t0)
             out[f"{solver}_N{n}"] = row
@@ -213,12 +229,14 @@ def plan_benchmarks(problem, knots=(50, 100), solvers=("fatrop", "ipopt"), progr
 
 
 def format_plan_benchmarks(r: dict) -> str:
-    lines = ["planning (default plan): first solve includes building the exact Hessian; cold = solver built, "
-             "Ruckig guess; warm = previous primal and dual"]
+    lines = ["planning (default plan), medians: first = setup and first solve; cold = solver built, Ruckig "
+             "guess; warm = same problem from the previous primal and dual; re-plan = warm from a start moved "
+             "2 cm / 0.01 rad"]
     for k, v in r.items():
         if v.get("converged"):
-            lines.append(f"  {k:<12} first {v['first_solve_s']:6.1f} s, cold {v['cold_s']:6.2f} s "
-                         f"({v['cold_iterations']} it), warm {v['warm_s']:6.2f} s ({v['warm_iterations']} it), "
+            lines.append(f"  {k:<12} first {v['first_solve_s']:6.1f} s, cold {v['cold_s']:6.3f} s "
+                         f"({v['cold_iterations']} it), warm {v['warm_s']:6.3f} s ({v['warm_iterations']} it), "
+                         f"re-plan {v['replan_s']:6.3f} s ({v['replan_iterations']} it), "
                          f"objective {v['objective']:.6g}")
         else:
             lines.append(f"  {k:<12} did not converge ({v['status']}) after {v['first_solve_s']:.1f} s")

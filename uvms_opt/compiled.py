@@ -69,18 +69,22 @@ def _compiler() -> str | None:
     return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
 
 
-def compile_functions(functions: list[ca.Function], tag: str) -> tuple[dict[str, ca.Function], bool, str]:
-    """Generate, compile (or reuse from the cache) and load ``functions``.
+def compile_functions(functions: list[ca.Function], tag: str,
+                      optimize: str = "-O3") -> tuple[dict[str, ca.Function], bool, str]:
+    """Generate, compile (or reuse from the cache) and load ``functions``.  ``optimize``: the
+    compiler's optimisation flag (``-O1`` compiles the large derivative functions of the planner
+    six times faster than ``-O3``, and they run no slower).
 
     Returns ``(by_name, compiled, reason)``; on any failure the interpreted functions are
     returned with ``compiled=False`` and the reason.
     """
+    flags = [optimize if f == "-O3" else f for f in _CFLAGS]
     interpreted = {f.name(): f for f in functions}
     cg = ca.CodeGenerator(f"{tag}.c", {"with_header": False})
     for f in functions:
         cg.add(f)
     src = cg.dump()
-    key = hashlib.sha256((src + ca.__version__ + platform.machine() + " ".join(_CFLAGS)).encode()).hexdigest()[:20]
+    key = hashlib.sha256((src + ca.__version__ + platform.machine() + " ".join(flags)).encode()).hexdigest()[:20]
     d = cache_dir()
     so = d / f"{tag}_{key}.so"
     try:
@@ -93,7 +97,7 @@ def compile_functions(functions: list[ca.Function], tag: str) -> tuple[dict[str,
                 c_file = Path(tmp) / f"{tag}.c"
                 c_file.write_text(src)
                 out = Path(tmp) / "out.so"
-                r = subprocess.run([cc, *_CFLAGS, "-o", str(out), str(c_file), "-lm"],
+                r = subprocess.run([cc, *flags, "-o", str(out), str(c_file), "-lm"],
                                    capture_output=True, text=True)
                 if r.returncode != 0:
                     return interpreted, False, f"compiler failed: {r.stderr.strip()[:200]}"
@@ -102,6 +106,54 @@ def compile_functions(functions: list[ca.Function], tag: str) -> tuple[dict[str,
         return loaded, True, str(so)
     except (OSError, RuntimeError) as e:
         return interpreted, False, f"{type(e).__name__}: {e}"
+
+
+def with_derivatives(fn: ca.Function) -> list[ca.Function]:
+    """``fn`` (an SX function of column-vector inputs and outputs) with the three functions
+    ``casadi.external`` attaches to it by name when they are in the same library, so that
+    an NLP built on the compiled ``fn`` gets compiled first and second derivatives:
+
+    - ``jac_<name>``: CasADi's Jacobian function of ``fn``;
+    - ``adj1_<name>``: its reverse derivative (one seed);
+    - ``jac_adj1_<name>``: the Jacobian of the reverse derivative.  Its blocks with respect
+      to ``fn``'s inputs are the Hessian of the seed-weighted outputs, built with
+      ``ca.hessian`` (symmetric: 93 k instructions for the planner's collocation residual,
+      against 237 k for CasADi's generic Jacobian of the adjoint, which also repeats the
+      first derivatives); with respect to the seeds, the transposed Jacobian; with respect
+      to the nominal outputs, zero.
+    """
+    name = fn.name()
+    ins = [ca.SX.sym(fn.name_in(i), fn.sparsity_in(i)) for i in range(fn.n_in())]
+    outs = fn(*ins)
+    outs = outs if isinstance(outs, (list, tuple)) else [outs]
+    for v in list(ins) + list(outs):
+        if v.size2() != 1:
+            raise ValueError(f"{name}: with_derivatives needs column-vector inputs and outputs")
+    names_in, names_out = fn.name_in(), fn.name_out()
+    seeds = [ca.SX.sym(f"adj_{o}", fn.sparsity_out(j)) for j, o in enumerate(names_out)]
+    nominal = [ca.SX.sym(f"out_{o}", fn.sparsity_out(j)) for j, o in enumerate(names_out)]
+    nominal_adj = [ca.SX.sym(f"out_adj_{i}", fn.sparsity_in(k)) for k, i in enumerate(names_in)]
+    z = ca.vertcat(*ins)
+    lag = sum(ca.dot(sd, o) for sd, o in zip(seeds, outs))
+    H = ca.hessian(lag, z)[0]
+    Jo = [ca.jacobian(o, z) for o in outs]
+    offsets = np.cumsum([0] + [v.numel() for v in ins])
+    blocks, block_names = [], []
+    for k, i in enumerate(names_in):
+        rows = slice(int(offsets[k]), int(offsets[k + 1]))
+        for m, wrt in enumerate(names_in):
+            blocks.append(H[rows, int(offsets[m]):int(offsets[m + 1])])
+            block_names.append(f"jac_adj_{i}_{wrt}")
+        for j, o in enumerate(names_out):
+            blocks.append(ca.SX(ins[k].numel(), outs[j].numel()))
+            block_names.append(f"jac_adj_{i}_out_{o}")
+        for j, o in enumerate(names_out):
+            blocks.append(Jo[j][:, rows].T)
+            block_names.append(f"jac_adj_{i}_adj_{o}")
+    jac_adj1 = ca.Function(f"jac_adj1_{name}", ins + nominal + seeds + nominal_adj, blocks,
+                           list(names_in) + [f"out_{o}" for o in names_out] + [f"adj_{o}" for o in names_out]
+                           + [f"out_adj_{i}" for i in names_in], block_names)
+    return [fn, fn.jacobian(), fn.reverse(1), jac_adj1]
 
 
 class FastFunction:

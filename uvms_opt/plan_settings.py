@@ -54,7 +54,7 @@ class PlanSettings:
     weights: dict | None = None  #: {"effort": w, "energy": w, "time": w}
     solver: str = "fatrop"
     transcription: str = "collocation"  #: or "multiple_shooting" (RK4 through forward dynamics)
-    collocation_degree: int = 3  #: collocation points per interval
+    collocation_degree: int = 2  #: collocation points per interval
     collocation_scheme: str = "radau"  #: "radau" (L-stable, order 2d-1) or "legendre" (order 2d)
     integrator_steps: int = 2  #: RK4 steps per interval (multiple shooting)
     current: np.ndarray | None = None  #: NED m/s; default: the scenario's
@@ -78,6 +78,9 @@ class PlanSettings:
     tolerance: float = 1e-8  #: solver tolerance
     abs_eps: float = 1e-3  #: m/s, smoothing of |v| in the planning model's damping (see UVMSModel)
     max_iterations: int = 500
+    #: collocation: compile the per-knot functions and their derivatives to C (else the NLP is
+    #: expanded to SX and CasADi's virtual machine evaluates it)
+    compile: bool = True
 
 
 def _vec_or_scalar(t, key, n, default):
@@ -115,7 +118,7 @@ def parse_plan(t, links, scenario) -> PlanSettings:
         t.fail("objective", "the minimum-time objective needs free_time = true")
     kw["solver"] = t.string("solver", "fatrop", choices=PLAN_SOLVERS)
     kw["transcription"] = t.string("transcription", "collocation", choices=TRANSCRIPTIONS)
-    kw["collocation_degree"] = t.integer("collocation_degree", 3, lo=1, hi=9)
+    kw["collocation_degree"] = t.integer("collocation_degree", 2, lo=1, hi=9)
     kw["collocation_scheme"] = t.string("collocation_scheme", "radau", choices=("radau", "legendre"))
     kw["integrator_steps"] = t.integer("integrator_steps", 2, lo=1, hi=20)
     kw["current"] = t.array("current", (3,), list(scenario.current))
@@ -184,5 +187,6 @@ def parse_plan(t, links, scenario) -> PlanSettings:
     kw["tolerance"] = t.number("tolerance", 1e-8, positive=True)
     kw["abs_eps"] = t.number("abs_eps", 1e-3, nonneg=True)
     kw["max_iterations"] = t.integer("max_iterations", 500, lo=1, hi=100000)
+    kw["compile"] = t.boolean("compile", True)
     t.finish()
     return PlanSettings(**kw)

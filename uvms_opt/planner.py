@@ -245,12 +245,18 @@ class Planner:
         self.f = ca.Function("ode", [x, u], [f(x, u)], ["x", "u"], ["x_dot"])
         self.F = ca.Function("F", [x, u, h], [_rk4(self.f, x, u, h, s.integrator_steps)], ["x", "u", "h"], ["x_next"])
         self.collocation = s.transcription == "collocation"
+        self.compiled = False
         if self.collocation:
             self._build_collocation(x, u, h, Vc, Bm)
         pe, Re = m.end_effector_pose(x[6:6 + n], x[0:6])
         self.ee = ca.Function("ee", [x], [pe, ca.vec(Re)], ["x"], ["position", "rotation"])
         self.path = PathConstraints(self.problem, m, s)
         self.manip, self.points, self.point_radii = self.path.manip, self.path.points, self.path.point_radii
+        # every knot's path constraints as one SX function (one call per knot in the NLP)
+        rows = self.path_constraints(x)
+        self._path_fn = ca.Function("path_constraints", [x], [ca.vertcat(*[ca.vec(e) for _, e, _, _ in rows])
+                                                              if rows else ca.SX(0, 1)], ["x"], ["g"])
+        self._path_rows = [(label, e.numel(), lo, hi) for label, e, lo, hi in rows]
         # effort: normalised squares; energy: smooth |power| of thrusters and joints
         fmax = np.maximum(np.abs(self.lb_u), np.abs(self.ub_u))
         fmax[fmax == 0] = 1.0
@@ -262,7 +268,29 @@ class Planner:
         w = s.weights or {k: (1.0 if k == s.objective else 0.0) for k in ("effort", "energy", "time")}
         self.weights = w
         reg = 1e-2 * ca.sumsqr(x[6 + n:])  # small velocity regularisation: removes flat directions
-        self.L = ca.Function("stage_cost", [x, u, h], [h * (w["effort"] * effort + w["energy"] * power + reg)])
+        self.L = ca.Function("stage_cost", [x, u, h], [h * (w["effort"] * effort + w["energy"] * power + reg)],
+                             ["x", "u", "h"], ["cost"])
+        self.compile_reason = "not requested" if not s.compile else "multiple shooting is expanded, not compiled"
+        if s.compile and self.collocation:
+            self._compile_stage_functions()
+
+    def _compile_stage_functions(self):
+        """The per-knot functions (collocation residual, path constraints, stage cost) with their
+        first and second derivatives as C (:func:`uvms_opt.compiled.with_derivatives`), compiled
+        once at ``-O1`` (about 30 s, cached by hash); the NLP is then not expanded and CasADi
+        calls the compiled derivatives for the constraint Jacobian and the Lagrangian Hessian.
+        Without a compiler the expanded SX NLP is used (``compile_reason`` says why)."""
+        from .compiled import compile_functions, with_derivatives
+
+        fns = [self.Col, self.L] + ([self._path_fn] if self._path_rows else [])
+        lib = [g for f in fns for g in with_derivatives(f)]
+        loaded, ok, reason = compile_functions(lib, "uvms_plan", optimize="-O1")
+        self.compile_reason = reason
+        if ok:
+            self.compiled = True
+            self.Col, self.L = loaded[self.Col.name()], loaded[self.L.name()]
+            if self._path_rows:
+                self._path_fn = loaded[self._path_fn.name()]
 
     def _build_collocation(self, x, u, h, Vc, Bm):
         """Collocation (Radau IIA or Gauss-Legendre) of degree d on each interval with the dynamics in
@@ -328,8 +356,10 @@ class Planner:
             self.groups.append((name, expr, lo, hi))
 
         def path(k, x):
-            for label, expr, lo, hi in self.path_constraints(x[:self.nphys]):
-                con(f"{label} (knot {k})", expr, lo, hi)
+            v, i = self._path_fn(x[:self.nphys]), 0
+            for label, size, lo, hi in self._path_rows:
+                con(f"{label} (knot {k})", v[i:i + size], lo, hi)
+                i += size
 
         wp_knots = self.waypoint_knots()
         J = 0
@@ -365,15 +395,28 @@ class Planner:
             J = J + self.weights["time"] * X[N][-1]
         opti.minimize(J)
         self.J = J
+        opti.solver(s.solver, self._solver_options(warm=False))
+        # warm re-solves: a copy of the problem whose solver starts near the central path
+        # (small barrier parameter and bound push), built at its first use
+        self.opti_warm = None
+
+    def _solver_options(self, warm: bool) -> dict:
+        s = self.s
+        # compiled stage functions cannot be expanded into SX (nor do they need to be)
+        common = {"expand": not self.compiled, "print_time": False}
+        mu = max(s.tolerance, 1e-9)
         if s.solver == "fatrop":
-            opts = {"expand": True, "structure_detection": "auto", "print_time": False,
-                    "fatrop": {"print_level": 5 if self.verbose else 0, "tol": s.tolerance,
-                               "max_iter": s.max_iterations}}
-        else:
-            opts = {"expand": True, "print_time": False,
-                    "ipopt": {"print_level": 5 if self.verbose else 0, "sb": "yes", "tol": s.tolerance, "max_iter": s.max_iterations,
-                              "acceptable_iter": 0}}
-        opti.solver(s.solver, opts)
+            fo = {"print_level": 5 if self.verbose else 0, "tol": s.tolerance, "max_iter": s.max_iterations}
+            if warm:
+                fo.update(mu_init=mu, bound_push=1e-9, bound_frac=1e-9)
+            return {**common, "structure_detection": "auto", "fatrop": fo}
+        io = {"print_level": 5 if self.verbose else 0, "sb": "yes", "tol": s.tolerance, "max_iter": s.max_iterations,
+              "acceptable_iter": 0}
+        if warm:
+            io.update(warm_start_init_point="yes", mu_init=mu, warm_start_bound_push=1e-9,
+                      warm_start_bound_frac=1e-9, warm_start_mult_bound_push=1e-9,
+                      warm_start_slack_bound_push=1e-9, warm_start_slack_bound_frac=1e-9)
+        return {**common, "ipopt": io}
 
     # ------------------------------------------------------------------ constraints
     def path_constraints(self, x):
@@ -464,13 +507,22 @@ class Planner:
         return X, U
 
     # ------------------------------------------------------------------ solve
-    def solve(self, warm_start: Plan | None = None, progress=None) -> Plan:
+    def solve(self, warm_start: Plan | None = None, progress=None, start_state=None) -> Plan:
         """Solve (cold from :meth:`initial_guess`, or warm from a previous plan: primal and
-        dual).  Returns the plan; raises :class:`PlanFailed` (holding the best iterate) if the
-        solver did not converge."""
-        opti, s, N = self.opti, self.s, self.s.knots
-        opti.set_value(self.x0, np.r_[s.start_eta, s.start_q, np.zeros(self.nv)])
-        if warm_start is not None and warm_start.primal is not None:
+        dual, the solver started with a small barrier parameter).  ``start_state`` (physical
+        state ``[eta; q; nu; qdot]``, default: the settings' start at rest) re-plans from
+        elsewhere, e.g. where the vehicle has drifted to.  Returns the plan; raises
+        :class:`PlanFailed` (holding the best iterate) if the solver did not converge."""
+        s, N = self.s, self.s.knots
+        warm = warm_start is not None and warm_start.primal is not None
+        if warm and self.opti_warm is None:
+            self.opti_warm = self.opti.copy()
+            self.opti_warm.solver(s.solver, self._solver_options(warm=True))
+        opti = self.opti_warm if warm else self.opti
+        x0 = np.r_[s.start_eta, s.start_q, np.zeros(self.nv)] if start_state is None else \
+            np.asarray(start_state, float).reshape(self.nphys)
+        opti.set_value(self.x0, x0)
+        if warm:
             opti.set_initial(opti.x, warm_start.primal)
             if warm_start.dual is not None:
                 opti.set_initial(opti.lam_g, warm_start.dual)
@@ -500,13 +552,13 @@ class Planner:
             st = opti.stats()
         except RuntimeError:  # the solver did not even start
             st = {"success": False, "return_status": "solver error before the first iteration"}
-        plan = self._extract(val, st, wall, s.solver)
+        plan = self._extract(val, st, wall, s.solver, opti)
         if not plan.converged:
             worst = ", ".join(f"{name} ({v:.2g})" for name, v in plan.stats["most_violated"][:3]) or "none"
             raise PlanFailed(f"plan did not converge: {plan.stats['status']}; most violated: {worst}", plan)
         return plan
 
-    def _extract(self, val, st, wall, solver) -> Plan:
+    def _extract(self, val, st, wall, solver, opti) -> Plan:
         s, n, N = self.s, self.n, self.s.knots
         Xv = np.array([np.array(val(x)).reshape(-1) for x in self.X])
         Uv = np.array([np.array(val(u)).reshape(-1)[:self.nu] for u in self.U])
@@ -544,7 +596,7 @@ class Planner:
                  "final_end_effector_error_m": fe,
                  "most_violated": [v for v in viol if v[1] > 1e-6][:5]}
         tau = np.hstack([Uv[:, :self.n_thr] @ self.B.T, Uv[:, self.n_thr:]])
-        primal = np.array(val(self.opti.x)).reshape(-1)
-        dual = np.array(val(self.opti.lam_g)).reshape(-1)
+        primal = np.array(val(opti.x)).reshape(-1)
+        dual = np.array(val(opti.lam_g)).reshape(-1)
         return Plan(t, Xv[:, :6], Xv[:, 6:6 + n], Xv[:, 6 + n:self.nphys], ee, Uv[:, :self.n_thr],
                     Uv[:, self.n_thr:], tau, stats, primal, dual)
