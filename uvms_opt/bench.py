@@ -218,7 +218,8 @@ def plan_benchmarks(problem, knots=(50, 100), solvers=("fatrop", "ipopt"), repea
                 row.update(cold_s=med(cold, "solve_time_s"), cold_iterations=int(med(cold, "iterations")),
                            warm_s=med(warm, "solve_time_s"), warm_iterations=int(med(warm, "iterations")),
                            replan_s=med(replan, "solve_time_s"), replan_iterations=int(med(replan, "iterations")),
-                           objective=cold[-1].stats["objective"], compiled=pl.compiled, converged=True)
+                           objective=cold[-1].stats["objective"], compiled=pl.compiled, converged=True,
+                           warm_solver=warm[-1].stats["solver"])
                 st = pl.last_stats
                 evals = sum(v for k, v in st.items() if k.startswith("t_wall_nlp"))
                 row["replan_evaluation_share"] = evals / max(replan[-1].stats["solve_time_s"], 1e-9)
@@ -235,7 +236,7 @@ def format_plan_benchmarks(r: dict) -> str:
     for k, v in r.items():
         if v.get("converged"):
             lines.append(f"  {k:<12} first {v['first_solve_s']:6.1f} s, cold {v['cold_s']:6.3f} s "
-                         f"({v['cold_iterations']} it), warm {v['warm_s']:6.3f} s ({v['warm_iterations']} it), "
+                         f"({v['cold_iterations']} it), warm ({v['warm_solver']}) {v['warm_s']:6.3f} s ({v['warm_iterations']} it), "
                          f"re-plan {v['replan_s']:6.3f} s ({v['replan_iterations']} it), "
                          f"objective {v['objective']:.6g}")
         else:

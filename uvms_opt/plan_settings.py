@@ -53,6 +53,9 @@ class PlanSettings:
     objective: str = "effort"  #: or "energy", "time"; ``weights`` combine them
     weights: dict | None = None  #: {"effort": w, "energy": w, "time": w}
     solver: str = "fatrop"
+    #: the solver of warm re-solves: ipopt starts from the previous multipliers; fatrop 1.1.8
+    #: (through CasADi) re-initialises its own, and needs 3 to 7 times more iterations
+    warm_solver: str = "ipopt"
     transcription: str = "collocation"  #: or "multiple_shooting" (RK4 through forward dynamics)
     collocation_degree: int = 2  #: collocation points per interval
     collocation_scheme: str = "radau"  #: "radau" (L-stable, order 2d-1) or "legendre" (order 2d)
@@ -117,6 +120,7 @@ def parse_plan(t, links, scenario) -> PlanSettings:
     if kw["objective"] == "time" and not kw["free_time"]:
         t.fail("objective", "the minimum-time objective needs free_time = true")
     kw["solver"] = t.string("solver", "fatrop", choices=PLAN_SOLVERS)
+    kw["warm_solver"] = t.string("warm_solver", "ipopt", choices=PLAN_SOLVERS)
     kw["transcription"] = t.string("transcription", "collocation", choices=TRANSCRIPTIONS)
     kw["collocation_degree"] = t.integer("collocation_degree", 2, lo=1, hi=9)
     kw["collocation_scheme"] = t.string("collocation_scheme", "radau", choices=("radau", "legendre"))

@@ -395,17 +395,17 @@ class Planner:
             J = J + self.weights["time"] * X[N][-1]
         opti.minimize(J)
         self.J = J
-        opti.solver(s.solver, self._solver_options(warm=False))
-        # warm re-solves: a copy of the problem whose solver starts near the central path
-        # (small barrier parameter and bound push), built at its first use
+        opti.solver(s.solver, self._solver_options(s.solver, warm=False))
+        # warm re-solves: a copy of the problem whose solver (``warm_solver``) starts near the
+        # central path (small barrier parameter and bound push), built at its first use
         self.opti_warm = None
 
-    def _solver_options(self, warm: bool) -> dict:
+    def _solver_options(self, solver: str, warm: bool) -> dict:
         s = self.s
         # compiled stage functions cannot be expanded into SX (nor do they need to be)
         common = {"expand": not self.compiled, "print_time": False}
         mu = max(s.tolerance, 1e-9)
-        if s.solver == "fatrop":
+        if solver == "fatrop":
             fo = {"print_level": 5 if self.verbose else 0, "tol": s.tolerance, "max_iter": s.max_iterations}
             if warm:
                 fo.update(mu_init=mu, bound_push=1e-9, bound_frac=1e-9)
@@ -517,7 +517,7 @@ class Planner:
         warm = warm_start is not None and warm_start.primal is not None
         if warm and self.opti_warm is None:
             self.opti_warm = self.opti.copy()
-            self.opti_warm.solver(s.solver, self._solver_options(warm=True))
+            self.opti_warm.solver(s.warm_solver, self._solver_options(s.warm_solver, warm=True))
         opti = self.opti_warm if warm else self.opti
         x0 = np.r_[s.start_eta, s.start_q, np.zeros(self.nv)] if start_state is None else \
             np.asarray(start_state, float).reshape(self.nphys)
@@ -552,7 +552,7 @@ class Planner:
             st = opti.stats()
         except RuntimeError:  # the solver did not even start
             st = {"success": False, "return_status": "solver error before the first iteration"}
-        plan = self._extract(val, st, wall, s.solver, opti)
+        plan = self._extract(val, st, wall, s.warm_solver if warm else s.solver, opti)
         if not plan.converged:
             worst = ", ".join(f"{name} ({v:.2g})" for name, v in plan.stats["most_violated"][:3]) or "none"
             raise PlanFailed(f"plan did not converge: {plan.stats['status']}; most violated: {worst}", plan)
