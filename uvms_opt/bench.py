@@ -220,13 +220,56 @@ def plan_benchmarks(problem, knots=(50, 100), solvers=("fatrop", "ipopt"), repea
                            replan_s=med(replan, "solve_time_s"), replan_iterations=int(med(replan, "iterations")),
                            objective=cold[-1].stats["objective"], compiled=pl.compiled, converged=True,
                            warm_solver=warm[-1].stats["solver"])
+                last = pl.solve()  # once more cold, for the share of the function evaluations
                 st = pl.last_stats
                 evals = sum(v for k, v in st.items() if k.startswith("t_wall_nlp"))
-                row["replan_evaluation_share"] = evals / max(replan[-1].stats["solve_time_s"], 1e-9)
+                row["cold_ms_per_iteration"] = 1e3 * last.stats["solve_time_s"] / last.stats["iterations"]
+                row["cold_eval_ms_per_iteration"] = 1e3 * evals / last.stats["iterations"]
+                if solver == "fatrop" and pl.collocation:
+                    row["fatrop_reference_ms_per_iteration"] = fatrop_reference(
+                        pl.nx, pl.nu + pl.d * pl.nphys, pl.d * pl.nphys, n)
             except PlanFailed as e:
                 row.update(converged=False, status=e.plan.stats["status"], first_solve_s=time.perf_counter() - t0)
             out[f"{solver}_N{n}"] = row
     return out
+
+
+def fatrop_reference(nx: int, nw: int, neq: int, knots: int, repeats: int = 3) -> float:
+    """ms per iteration of fatrop itself (function evaluations excluded) on a synthetic OCP
+    with the planner's stage dimensions: ``nx`` states, ``nw`` stage variables (controls and
+    collocation states), ``neq`` stage equalities, box bounds on the controls, ``knots``
+    stages; mildly nonlinear dynamics, quadratic cost.  The reference for the planner's own
+    time per iteration (median of ``repeats`` solves)."""
+    import casadi as ca
+
+    rng = np.random.default_rng(0)
+    A = np.eye(nx) + 0.05 * rng.standard_normal((nx, nx))
+    Bu = 0.1 * rng.standard_normal((nx, nw))
+    C = np.hstack([0.1 * rng.standard_normal((neq, nx)), rng.standard_normal((neq, nw))])
+    opti = ca.Opti()
+    X, J = [opti.variable(nx)], 0
+    for k in range(knots):
+        U = opti.variable(nw)
+        X.append(opti.variable(nx))
+        opti.subject_to(X[k + 1] == A @ X[k] + Bu @ U + 0.01 * ca.sin(X[k]))
+        if k == 0:
+            opti.subject_to(X[0] == np.ones(nx))
+        if neq:
+            opti.subject_to(C @ ca.vertcat(X[k], U) + 0.01 * ca.sumsqr(U) == 0)
+        opti.subject_to(opti.bounded(-5, U, 5))
+        J += ca.sumsqr(U) + ca.sumsqr(X[k])
+    opti.minimize(J)
+    opti.solver("fatrop", {"expand": True, "structure_detection": "auto", "print_time": False,
+                           "fatrop": {"print_level": 0, "tol": 1e-8}})
+    times = []
+    for _ in range(repeats + 1):
+        t0 = time.perf_counter()
+        opti.solve_limited()
+        wall = time.perf_counter() - t0
+        st = opti.stats()
+        evals = sum(v for key, v in st.items() if key.startswith("t_wall_nlp"))
+        times.append(1e3 * (wall - evals) / max(st["iter_count"], 1))
+    return float(np.median(times[1:]))
 
 
 def format_plan_benchmarks(r: dict) -> str:
@@ -239,6 +282,11 @@ def format_plan_benchmarks(r: dict) -> str:
                          f"({v['cold_iterations']} it), warm ({v['warm_solver']}) {v['warm_s']:6.3f} s ({v['warm_iterations']} it), "
                          f"re-plan {v['replan_s']:6.3f} s ({v['replan_iterations']} it), "
                          f"objective {v['objective']:.6g}")
+            lines.append(f"  {'':<12} cold: {v['cold_ms_per_iteration']:.1f} ms per iteration, of which "
+                         f"{v['cold_eval_ms_per_iteration']:.1f} ms function evaluations"
+                         + (f"; fatrop alone on a synthetic OCP of the same stage size: "
+                            f"{v['fatrop_reference_ms_per_iteration']:.1f} ms per iteration"
+                            if "fatrop_reference_ms_per_iteration" in v else ""))
         else:
             lines.append(f"  {k:<12} did not converge ({v['status']}) after {v['first_solve_s']:.1f} s")
     return "\n".join(lines)
