@@ -282,15 +282,24 @@ class Planner:
         Without a compiler the expanded SX NLP is used (``compile_reason`` says why)."""
         from .compiled import compile_functions, with_derivatives
 
-        fns = [self.Col, self.L] + ([self._path_fn] if self._path_rows else [])
-        lib = [g for f in fns for g in with_derivatives(f)]
-        loaded, ok, reason = compile_functions(lib, "uvms_plan", optimize="-O1")
-        self.compile_reason = reason
-        if ok:
-            self.compiled = True
-            self.Col, self.L = loaded[self.Col.name()], loaded[self.L.name()]
-            if self._path_rows:
-                self._path_fn = loaded[self._path_fn.name()]
+        # two libraries: the collocation residual (the large one: it depends only on the model,
+        # the current and the degree) apart from the small problem-specific functions, so that
+        # a change of bounds, keep-out zones or objective does not recompile it
+        small = [self.L] + ([self._path_fn] if self._path_rows else [])
+        libs = (("uvms_plan_collocation", [self.Col]), ("uvms_plan_stage", small))
+        loaded, reasons = {}, []
+        for tag, fns in libs:
+            got, ok, reason = compile_functions([g for f in fns for g in with_derivatives(f)], tag, optimize="-O1")
+            reasons.append(reason)
+            if not ok:
+                self.compile_reason = reason
+                return
+            loaded.update(got)
+        self.compile_reason = "; ".join(reasons)
+        self.compiled = True
+        self.Col, self.L = loaded[self.Col.name()], loaded[self.L.name()]
+        if self._path_rows:
+            self._path_fn = loaded[self._path_fn.name()]
 
     def _build_collocation(self, x, u, h, Vc, Bm):
         """Collocation (Radau IIA or Gauss-Legendre) of degree d on each interval with the dynamics in
