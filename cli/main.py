@@ -145,6 +145,8 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+PLAN_SOLVER_CHOICES = ("fatrop", "ipopt", "fatrop+ipopt")  # uvms_opt.plan_settings.PLAN_SOLVERS
+
 PLAN_KEYS = ("status", "converged", "solver", "iterations", "solve_time_s", "objective", "horizon_s",
              "max_constraint_violation", "final_end_effector_error_m")
 
@@ -283,7 +285,7 @@ def _add_report_and_run(sub) -> None:
     j.add_argument("--controllers", nargs="+", default=["fbl", "mpc"],
                    help="controllers tracking the plan (default: fbl mpc)")
     j.add_argument("--knots", type=int, default=None, help="shooting intervals (default: the problem's)")
-    j.add_argument("--solver", choices=("fatrop", "ipopt"), default=None, help="NLP solver (default: the problem's)")
+    j.add_argument("--solver", choices=PLAN_SOLVER_CHOICES, default=None, help="NLP solver (default: the problem's)")
     j.set_defaults(func=cmd_run)
     c = sub.add_parser("compare", help="feedback linearisation and MPC on the same scenario, plan and seed: one table")
     c.add_argument("problem", nargs="?", default=None, help="problem (default: the shipped default)")
@@ -368,7 +370,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.set_defaults(func=cmd_simulate)
     pl = sub.add_parser("plan", help="optimal coordinated trajectory of the problem's [plan] (experimental)")
     pl.add_argument("problem", nargs="?", default=None, help="problem (default: the shipped default)")
-    pl.add_argument("--solver", choices=("fatrop", "ipopt"), default=None, help="default: the problem's")
+    pl.add_argument("--solver", choices=PLAN_SOLVER_CHOICES, default=None,
+                    help="default: the problem's; fatrop+ipopt: fatrop to 1e-5, then ipopt from its primal and dual")
     pl.add_argument("--knots", type=int, default=None, help="shooting intervals (default: the problem's)")
     pl.add_argument("--out", default="plan.mcap", help="MCAP plan file (default: plan.mcap)")
     pl.add_argument("--json", action="store_true", help="print the statistics as one JSON object")

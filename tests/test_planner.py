@@ -134,3 +134,28 @@ def test_compiled_nlp_equals_the_expanded_one():
     assert np.allclose(warm.eta[0], x0[:6]) and np.allclose(cold.eta[0], x0[:6])
     assert warm.stats["objective"] == pytest.approx(cold.stats["objective"], rel=1e-6)
     assert warm.stats["iterations"] < cold.stats["iterations"]
+
+
+def test_two_phase_solve_polishes_the_fatrop_optimum():
+    """``solver = "fatrop+ipopt"``: fatrop to 1e-5 from the cold guess, then ipopt from its
+    primal and dual to the full tolerance: fatrop's plan (20 knots; ipopt alone ends in
+    another local optimum here, 3e-4 higher), in a few ipopt iterations, both phases
+    reported."""
+    from dataclasses import replace
+    import cli.main
+    from uvms_opt.plan_settings import PLAN_SOLVERS
+
+    assert cli.main.PLAN_SOLVER_CHOICES == PLAN_SOLVERS
+    p = uvms_opt.load_problem()
+    plans = {solver: Planner(p, settings=replace(p.plan, solver=solver), knots=20).solve()
+             for solver in ("fatrop+ipopt", "fatrop", "ipopt")}
+    hybrid, fatrop, ipopt = plans["fatrop+ipopt"], plans["fatrop"], plans["ipopt"]
+    assert hybrid.converged and hybrid.stats["solver"] == "fatrop+ipopt"
+    first, second = hybrid.stats["phases"]
+    assert first["solver"] == "fatrop" and second["solver"] == "ipopt"
+    assert hybrid.stats["iterations"] == first["iterations"] + second["iterations"]
+    assert first["iterations"] < fatrop.stats["iterations"]
+    assert second["iterations"] < ipopt.stats["iterations"] / 3
+    assert hybrid.stats["objective"] == pytest.approx(fatrop.stats["objective"], rel=1e-6)
+    assert hybrid.stats["max_constraint_violation"] < 1e-6
+    assert np.abs(hybrid.thrust - fatrop.thrust).max() < 1e-3 * np.abs(fatrop.thrust).max()

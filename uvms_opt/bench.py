@@ -184,7 +184,8 @@ def format_closed_loop(r: dict, alloc: dict) -> str:
     return "\n".join(lines)
 
 
-def plan_benchmarks(problem, knots=(50, 100), solvers=("fatrop", "ipopt"), repeats: int = 3, progress=None) -> dict:
+def plan_benchmarks(problem, knots=(50, 100), solvers=("fatrop", "ipopt", "fatrop+ipopt"), repeats: int = 3,
+                    progress=None) -> dict:
     """Per solver and number of knots: setup (NLP construction, compiling or loading the
     per-knot derivatives, the solver's first build), the cold solve (from the Ruckig guess,
     solver built), the warm re-solve of the same problem (previous primal and dual, small
@@ -220,6 +221,8 @@ def plan_benchmarks(problem, knots=(50, 100), solvers=("fatrop", "ipopt"), repea
                            replan_s=med(replan, "solve_time_s"), replan_iterations=int(med(replan, "iterations")),
                            objective=cold[-1].stats["objective"], compiled=pl.compiled, converged=True,
                            warm_solver=warm[-1].stats["solver"])
+                if "phases" in cold[-1].stats:
+                    row["cold_phases"] = cold[-1].stats["phases"]
                 last = pl.solve()  # once more cold, for the share of the function evaluations
                 st = pl.last_stats
                 evals = sum(v for k, v in st.items() if k.startswith("t_wall_nlp"))
@@ -278,17 +281,20 @@ def format_plan_benchmarks(r: dict) -> str:
              "2 cm / 0.01 rad"]
     for k, v in r.items():
         if v.get("converged"):
-            lines.append(f"  {k:<12} first {v['first_solve_s']:6.1f} s, cold {v['cold_s']:6.3f} s "
+            lines.append(f"  {k:<18} first {v['first_solve_s']:6.1f} s, cold {v['cold_s']:6.3f} s "
                          f"({v['cold_iterations']} it), warm ({v['warm_solver']}) {v['warm_s']:6.3f} s ({v['warm_iterations']} it), "
                          f"re-plan {v['replan_s']:6.3f} s ({v['replan_iterations']} it), "
                          f"objective {v['objective']:.6g}")
-            lines.append(f"  {'':<12} cold: {v['cold_ms_per_iteration']:.1f} ms per iteration, of which "
+            if "cold_phases" in v:
+                lines.append(f"  {'':<18} cold phases: " + ", ".join(
+                    f"{p['solver']} {p['iterations']} it {p['solve_time_s']:.3f} s" for p in v["cold_phases"]))
+            lines.append(f"  {'':<18} cold: {v['cold_ms_per_iteration']:.1f} ms per iteration, of which "
                          f"{v['cold_eval_ms_per_iteration']:.1f} ms function evaluations"
                          + (f"; fatrop alone on a synthetic OCP of the same stage size: "
                             f"{v['fatrop_reference_ms_per_iteration']:.1f} ms per iteration"
                             if "fatrop_reference_ms_per_iteration" in v else ""))
         else:
-            lines.append(f"  {k:<12} did not converge ({v['status']}) after {v['first_solve_s']:.1f} s")
+            lines.append(f"  {k:<18} did not converge ({v['status']}) after {v['first_solve_s']:.1f} s")
     return "\n".join(lines)
 
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 OBJECTIVES = ("effort", "energy", "time")
-PLAN_SOLVERS = ("fatrop", "ipopt")
+PLAN_SOLVERS = ("fatrop", "ipopt", "fatrop+ipopt")  # the last: fatrop to 1e-5, then warm_solver
 TRANSCRIPTIONS = ("multiple_shooting", "collocation")
 
 
@@ -120,7 +120,7 @@ def parse_plan(t, links, scenario) -> PlanSettings:
     if kw["objective"] == "time" and not kw["free_time"]:
         t.fail("objective", "the minimum-time objective needs free_time = true")
     kw["solver"] = t.string("solver", "fatrop", choices=PLAN_SOLVERS)
-    kw["warm_solver"] = t.string("warm_solver", "ipopt", choices=PLAN_SOLVERS)
+    kw["warm_solver"] = t.string("warm_solver", "ipopt", choices=PLAN_SOLVERS[:2])
     kw["transcription"] = t.string("transcription", "collocation", choices=TRANSCRIPTIONS)
     kw["collocation_degree"] = t.integer("collocation_degree", 2, lo=1, hi=9)
     kw["collocation_scheme"] = t.string("collocation_scheme", "radau", choices=("radau", "legendre"))

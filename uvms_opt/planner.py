@@ -38,6 +38,11 @@ from .backend import NUMPY as NB
 from .errors import RunFailed
 
 
+#: ``[plan] solver`` of the two-phase solve, and the tolerance of its fatrop phase
+HYBRID = "fatrop+ipopt"
+HYBRID_TOLERANCE = 1e-5
+
+
 class PlanFailed(RunFailed):
     """The solver did not converge (the best iterate is in ``plan``)."""
 
@@ -404,22 +409,26 @@ class Planner:
             J = J + self.weights["time"] * X[N][-1]
         opti.minimize(J)
         self.J = J
-        opti.solver(s.solver, self._solver_options(s.solver, warm=False))
+        if s.solver == HYBRID:  # fatrop to a loose tolerance; the warm solver finishes
+            opti.solver("fatrop", self._solver_options("fatrop", warm=False, tol=HYBRID_TOLERANCE))
+        else:
+            opti.solver(s.solver, self._solver_options(s.solver, warm=False))
         # warm re-solves: a copy of the problem whose solver (``warm_solver``) starts near the
         # central path (small barrier parameter and bound push), built at its first use
         self.opti_warm = None
 
-    def _solver_options(self, solver: str, warm: bool) -> dict:
+    def _solver_options(self, solver: str, warm: bool, tol: float | None = None) -> dict:
         s = self.s
+        tol = s.tolerance if tol is None else tol
         # compiled stage functions cannot be expanded into SX (nor do they need to be)
         common = {"expand": not self.compiled, "print_time": False}
         mu = max(s.tolerance, 1e-9)
         if solver == "fatrop":
-            fo = {"print_level": 5 if self.verbose else 0, "tol": s.tolerance, "max_iter": s.max_iterations}
+            fo = {"print_level": 5 if self.verbose else 0, "tol": tol, "max_iter": s.max_iterations}
             if warm:
                 fo.update(mu_init=mu, bound_push=1e-9, bound_frac=1e-9)
             return {**common, "structure_detection": "auto", "fatrop": fo}
-        io = {"print_level": 5 if self.verbose else 0, "sb": "yes", "tol": s.tolerance, "max_iter": s.max_iterations,
+        io = {"print_level": 5 if self.verbose else 0, "sb": "yes", "tol": tol, "max_iter": s.max_iterations,
               "acceptable_iter": 0}
         if warm:
             io.update(warm_start_init_point="yes", mu_init=mu, warm_start_bound_push=1e-9,
@@ -506,13 +515,15 @@ class Planner:
             X[k, :self.nphys] = np.r_[eta, q, nu, v[6:]]
             if s.free_time:
                 X[k, -1] = T
-        U = np.zeros((N, self.nu))
         h = T / N
         Bp = np.linalg.pinv(self.B)
-        for k in range(N):
-            zk, zk1 = X[k, 6 + n:self.nphys], X[k + 1, 6 + n:self.nphys]
-            tau = m.inverse_dynamics(X[k, 6:6 + n], X[k, :6], zk, (zk1 - zk) / h, current=s.current)
-            U[k] = np.clip(np.r_[Bp @ tau[:6], tau[6:]], self.lb_u, self.ub_u)
+        # inverse dynamics at every knot in one call (SX, mapped): the numpy model takes 4 ms a knot
+        xs, zd = ca.SX.sym("x", self.nphys), ca.SX.sym("zd", self.nv)
+        rnea = ca.Function("guess_rnea", [xs, zd], [m.inverse_dynamics(xs[6:6 + n], xs[0:6], xs[6 + n:], zd,
+                                                                         ca.DM(s.current))]).map(N)
+        Z = X[:, 6 + n:self.nphys]
+        tau = np.array(rnea(X[:N, :self.nphys].T, ((Z[1:] - Z[:-1]) / h).T)).T
+        U = np.clip(np.hstack([tau[:, :6] @ Bp.T, tau[:, 6:]]), self.lb_u, self.ub_u)
         return X, U
 
     # ------------------------------------------------------------------ solve
@@ -522,19 +533,53 @@ class Planner:
         state ``[eta; q; nu; qdot]``, default: the settings' start at rest) re-plans from
         elsewhere, e.g. where the vehicle has drifted to.  Returns the plan; raises
         :class:`PlanFailed` (holding the best iterate) if the solver did not converge."""
-        s, N = self.s, self.s.knots
+        s = self.s
         warm = warm_start is not None and warm_start.primal is not None
-        if warm and self.opti_warm is None:
-            self.opti_warm = self.opti.copy()
-            self.opti_warm.solver(s.warm_solver, self._solver_options(s.warm_solver, warm=True))
-        opti = self.opti_warm if warm else self.opti
         x0 = np.r_[s.start_eta, s.start_q, np.zeros(self.nv)] if start_state is None else \
             np.asarray(start_state, float).reshape(self.nphys)
-        opti.set_value(self.x0, x0)
+        phases = []
         if warm:
-            opti.set_initial(opti.x, warm_start.primal)
-            if warm_start.dual is not None:
-                opti.set_initial(opti.lam_g, warm_start.dual)
+            opti, solver = self._warm_opti(), s.warm_solver
+            val, st, wall = self._run(opti, x0, (warm_start.primal, warm_start.dual), progress)
+        elif s.solver == HYBRID:
+            # fatrop (structure-exploiting) takes the cold start to a loose tolerance; the warm
+            # solver (ipopt) starts from its primal and dual and converges to `tolerance`
+            val1, st1, wall1 = self._run(self.opti, x0, None, progress)
+            init = (np.array(val1(self.opti.x)).reshape(-1), np.array(val1(self.opti.lam_g)).reshape(-1))
+            opti, solver = self._warm_opti(), s.solver
+            val, st, wall2 = self._run(opti, x0, init, progress)
+            phases = [{"solver": "fatrop", "iterations": int(st1.get("iter_count", -1)), "solve_time_s": wall1,
+                       "converged": bool(st1.get("success", False))},
+                      {"solver": s.warm_solver, "iterations": int(st.get("iter_count", -1)), "solve_time_s": wall2,
+                       "converged": bool(st.get("success", False))}]
+            st = {**st, "iter_count": sum(p["iterations"] for p in phases)}
+            wall = wall1 + wall2
+        else:
+            opti, solver = self.opti, s.solver
+            val, st, wall = self._run(opti, x0, None, progress)
+        plan = self._extract(val, st, wall, solver, opti)
+        if phases:
+            plan.stats["phases"] = phases
+        if not plan.converged:
+            worst = ", ".join(f"{name} ({v:.2g})" for name, v in plan.stats["most_violated"][:3]) or "none"
+            raise PlanFailed(f"plan did not converge: {plan.stats['status']}; most violated: {worst}", plan)
+        return plan
+
+    def _warm_opti(self):
+        if self.opti_warm is None:
+            self.opti_warm = self.opti.copy()
+            self.opti_warm.solver(self.s.warm_solver, self._solver_options(self.s.warm_solver, warm=True))
+        return self.opti_warm
+
+    def _run(self, opti, x0, init, progress):
+        """One solver run from the guess (``init`` None: the Ruckig guess) or from ``init =
+        (primal, dual)``: ``(value function, stats, wall time)``."""
+        N = self.s.knots
+        opti.set_value(self.x0, x0)
+        if init is not None:
+            opti.set_initial(opti.x, init[0])
+            if init[1] is not None:
+                opti.set_initial(opti.lam_g, init[1])
         else:
             Xg, Ug = self.initial_guess()
             for k in range(N + 1):
@@ -561,11 +606,7 @@ class Planner:
             st = opti.stats()
         except RuntimeError:  # the solver did not even start
             st = {"success": False, "return_status": "solver error before the first iteration"}
-        plan = self._extract(val, st, wall, s.warm_solver if warm else s.solver, opti)
-        if not plan.converged:
-            worst = ", ".join(f"{name} ({v:.2g})" for name, v in plan.stats["most_violated"][:3]) or "none"
-            raise PlanFailed(f"plan did not converge: {plan.stats['status']}; most violated: {worst}", plan)
-        return plan
+        return val, st, wall
 
     def _extract(self, val, st, wall, solver, opti) -> Plan:
         s, n, N = self.s, self.n, self.s.knots
