@@ -275,8 +275,8 @@ def test_failed_solve_keeps_the_shifted_previous_solution(problem):
     ('[plan]\n', '[mpc]\nhorizn = 10\n\n[plan]\n', "mpc.horizn"),
     ('[plan.bounds]\n', '[[plan.keep_out_box]]\ncenter = [1, 0, 0]\nhalf_size = [0.1, 0, 0.1]\n\n[plan.bounds]\n',
      "plan.keep_out_box[0].half_size"),
-    ('solver = "fatrop"               # fatrop | ipopt\n', 'solver = "fatrop"\nwarm_solver = "osqp"\n', "plan.warm_solver"),
-    ('solver = "fatrop"               # fatrop | ipopt\n', 'solver = "fatrop"\ncompile = "yes"\n', "plan.compile"),
+    ('[plan.goal]\n', 'warm_solver = "osqp"\n\n[plan.goal]\n', "plan.warm_solver"),
+    ('[plan.goal]\n', 'compile = "yes"\n\n[plan.goal]\n', "plan.compile"),
 ])
 def test_bad_mpc_settings_name_the_field(tmp_path, old, new, field):
     assert DEFAULT.count(old) == 1

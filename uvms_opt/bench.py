@@ -288,11 +288,12 @@ def format_plan_benchmarks(r: dict) -> str:
             if "cold_phases" in v:
                 lines.append(f"  {'':<18} cold phases: " + ", ".join(
                     f"{p['solver']} {p['iterations']} it {p['solve_time_s']:.3f} s" for p in v["cold_phases"]))
-            lines.append(f"  {'':<18} cold: {v['cold_ms_per_iteration']:.1f} ms per iteration, of which "
-                         f"{v['cold_eval_ms_per_iteration']:.1f} ms function evaluations"
-                         + (f"; fatrop alone on a synthetic OCP of the same stage size: "
-                            f"{v['fatrop_reference_ms_per_iteration']:.1f} ms per iteration"
-                            if "fatrop_reference_ms_per_iteration" in v else ""))
+            else:  # (the evaluation share of a two-phase solve would be its last phase's only)
+                lines.append(f"  {'':<18} cold: {v['cold_ms_per_iteration']:.1f} ms per iteration, of which "
+                             f"{v['cold_eval_ms_per_iteration']:.1f} ms function evaluations"
+                             + (f"; fatrop alone on a synthetic OCP of the same stage size: "
+                                f"{v['fatrop_reference_ms_per_iteration']:.1f} ms per iteration"
+                                if "fatrop_reference_ms_per_iteration" in v else ""))
         else:
             lines.append(f"  {k:<18} did not converge ({v['status']}) after {v['first_solve_s']:.1f} s")
     return "\n".join(lines)

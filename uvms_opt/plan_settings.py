@@ -52,7 +52,7 @@ class PlanSettings:
     max_horizon: float = 60.0  #: s, with free_time
     objective: str = "effort"  #: or "energy", "time"; ``weights`` combine them
     weights: dict | None = None  #: {"effort": w, "energy": w, "time": w}
-    solver: str = "fatrop"
+    solver: str = "fatrop+ipopt"  #: or "fatrop", "ipopt"
     #: the solver of warm re-solves: ipopt starts from the previous multipliers; fatrop 1.1.8
     #: (through CasADi) re-initialises its own, and needs 3 to 7 times more iterations
     warm_solver: str = "ipopt"
@@ -119,7 +119,7 @@ def parse_plan(t, links, scenario) -> PlanSettings:
             t.fail("weights", "a time weight needs free_time = true")
     if kw["objective"] == "time" and not kw["free_time"]:
         t.fail("objective", "the minimum-time objective needs free_time = true")
-    kw["solver"] = t.string("solver", "fatrop", choices=PLAN_SOLVERS)
+    kw["solver"] = t.string("solver", "fatrop+ipopt", choices=PLAN_SOLVERS)
     kw["warm_solver"] = t.string("warm_solver", "ipopt", choices=PLAN_SOLVERS[:2])
     kw["transcription"] = t.string("transcription", "collocation", choices=TRANSCRIPTIONS)
     kw["collocation_degree"] = t.integer("collocation_degree", 2, lo=1, hi=9)
