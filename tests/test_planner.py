@@ -136,7 +136,7 @@ def test_compiled_nlp_equals_the_expanded_one():
     assert warm.stats["iterations"] < cold.stats["iterations"]
 
 
-def test_two_phase_solve_polishes_the_fatrop_optimum():
+def test_two_phase_solve_polishes_the_fatrop_optimum(tmp_path):
     """``solver = "fatrop+ipopt"``: fatrop to 1e-5 from the cold guess, then ipopt from its
     primal and dual to the full tolerance: fatrop's plan (20 knots; ipopt alone ends in
     another local optimum here, 3e-4 higher), in a few ipopt iterations, both phases
@@ -159,3 +159,8 @@ def test_two_phase_solve_polishes_the_fatrop_optimum():
     assert hybrid.stats["objective"] == pytest.approx(fatrop.stats["objective"], rel=1e-6)
     assert hybrid.stats["max_constraint_violation"] < 1e-6
     assert np.abs(hybrid.thrust - fatrop.thrust).max() < 1e-3 * np.abs(fatrop.thrust).max()
+    # the plan file keeps both phases
+    from uvms_opt.plan_io import load_plan, write_plan
+    write_plan(hybrid, tmp_path / "plan.mcap", p)
+    assert [ph["iterations"] for ph in load_plan(tmp_path / "plan.mcap").stats["phases"]] == \
+        [first["iterations"], second["iterations"]]

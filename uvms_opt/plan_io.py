@@ -38,7 +38,8 @@ def write_plan(plan, path, problem) -> None:
             if k < len(plan.thrust):
                 ef.write(float(t), {"thrust": plan.thrust[k], "joint_torque": plan.joint_torque[k], "tau": plan.tau[k]})
         log.set_summary({**{k: plan.stats.get(k) for k in STATS_KEYS},
-                         "most_violated": [[a, b] for a, b in plan.stats.get("most_violated", [])]})
+                         "most_violated": [[a, b] for a, b in plan.stats.get("most_violated", [])],
+                         "phases": plan.stats.get("phases", [])})  # the two-phase solver's per phase
 
 
 def load_plan(path):
