@@ -166,7 +166,18 @@ def cmd_plan(args) -> int:
     if tty:
         sys.stderr.write("plan: building the NLP...")
         sys.stderr.flush()
+    warm = None
+    if args.warm_start is not None:
+        from uvms_opt.plan_io import load_plan
+
+        warm = load_plan(args.warm_start)  # a missing or foreign file: one line, exit 2
     planner = Planner(problem, solver=args.solver, knots=args.knots)
+    if warm is not None:
+        nx = planner.opti.nx
+        if warm.primal is None or len(warm.primal) != nx or len(warm.dual) != planner.opti.ng:
+            have = "no NLP solution" if warm.primal is None else f"{len(warm.primal)} NLP variables"
+            raise UVMSError(f"{args.warm_start}: --warm-start: the plan file has {have}, this problem's NLP has "
+                            f"{nx} (another number of knots, collocation degree or set of constraints)")
 
     def progress(i):
         if tty:
@@ -174,7 +185,7 @@ def cmd_plan(args) -> int:
             sys.stderr.flush()
     failed = None
     try:
-        plan = planner.solve(progress=progress)
+        plan = planner.solve(warm_start=warm, progress=progress)
     except PlanFailed as e:
         failed, plan = e, e.plan
     finally:
@@ -368,12 +379,14 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     m.add_argument("--plan", default=None, help="track a plan file written by 'uvms-opt plan'")
     m.set_defaults(func=cmd_simulate)
-    pl = sub.add_parser("plan", help="optimal coordinated trajectory of the problem's [plan] (experimental)")
+    pl = sub.add_parser("plan", help="optimal coordinated trajectory of the problem's [plan]")
     pl.add_argument("problem", nargs="?", default=None, help="problem (default: the shipped default)")
     pl.add_argument("--solver", choices=PLAN_SOLVER_CHOICES, default=None,
                     help="default: the problem's; fatrop+ipopt: fatrop to 1e-5, then ipopt from its primal and dual")
     pl.add_argument("--knots", type=int, default=None, help="shooting intervals (default: the problem's)")
     pl.add_argument("--out", default="plan.mcap", help="MCAP plan file (default: plan.mcap)")
+    pl.add_argument("--warm-start", default=None, metavar="PLAN",
+                    help="start from a plan file's solution (primal and dual) of the same NLP")
     pl.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
     pl.set_defaults(func=cmd_plan)
     _add_report_and_run(sub)

@@ -164,3 +164,33 @@ def test_two_phase_solve_polishes_the_fatrop_optimum(tmp_path):
     write_plan(hybrid, tmp_path / "plan.mcap", p)
     assert [ph["iterations"] for ph in load_plan(tmp_path / "plan.mcap").stats["phases"]] == \
         [first["iterations"], second["iterations"]]
+
+
+def test_cli_warm_start_from_a_plan_file(short_plan_file, tmp_path):
+    """``uvms-opt plan --warm-start PLAN``: the plan file carries the NLP's primal and dual;
+    re-solving the same problem from them converges at once to the same objective; a plan of
+    another NLP (other knots) is refused with one line and exit status 2."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from conftest import SHORT_PLAN_KNOTS
+    from uvms_opt.plan_io import load_plan
+
+    exe = Path(sys.executable).parent / "uvms-opt"
+    prev = load_plan(short_plan_file)
+    assert prev.primal is not None and prev.dual is not None
+    out = tmp_path / "again.mcap"
+    r = subprocess.run([str(exe), "plan", "--knots", str(SHORT_PLAN_KNOTS), "--solver", "ipopt", "--warm-start",
+                        str(short_plan_file), "--out", str(out), "--json"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["converged"] and s["iterations"] <= 2
+    assert s["objective"] == pytest.approx(prev.stats["objective"], rel=1e-6)  # both at the 1e-8 KKT tolerance
+    r = subprocess.run([str(exe), "plan", "--knots", str(SHORT_PLAN_KNOTS + 2), "--warm-start", str(short_plan_file),
+                        "--out", str(tmp_path / "other.mcap")], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    line = r.stderr.strip().splitlines()
+    assert len(line) == 1 and "--warm-start" in line[0] and str(short_plan_file) in line[0]
+    assert not (tmp_path / "other.mcap").exists()

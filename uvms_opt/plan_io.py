@@ -18,7 +18,9 @@ def write_plan(plan, path, problem) -> None:
     keeps) to ``path``: topics ``/plan/state`` (eta, q, nu, qdot at the knots), ``/plan/effort``
     (thrust, joint_torque, tau held from each knot), ``/plan/end_effector`` (NED position), the
     Foxglove 3D topics of :mod:`uvms_opt.foxglove` (frame tree at each knot, robot, planned
-    paths and goals), and the solver statistics as the ``summary`` metadata."""
+    paths and goals), ``/plan/solver`` (one message: the NLP's primal and dual, to warm-start
+    a later solve, ``uvms-opt plan --warm-start``) and the solver statistics as the ``summary``
+    metadata."""
     n, n_thr = plan.q.shape[1], plan.thrust.shape[1]
     with RunLog(path, problem_text=problem.text, kind="plan") as log:
         st = log.channel("/plan/state", "uvms.PlanState", array_schema(
@@ -29,6 +31,12 @@ def write_plan(plan, path, problem) -> None:
             {"thrust": "N per thruster", "joint_torque": "N m", "tau": "body wrench [N, N m] then joint torques"}))
         ee = log.channel("/plan/end_effector", "uvms.PlanEndEffector", array_schema(
             {"position": 3}, "Planned end-effector position", {"position": "NED m"}))
+        if plan.primal is not None and plan.dual is not None:
+            nlp = log.channel("/plan/solver", "uvms.PlanSolver", array_schema(
+                {"primal": len(plan.primal), "dual": len(plan.dual)}, "The NLP's solution, for warm starts",
+                {"primal": "the NLP's variables (knot-wise states and controls, SI)",
+                 "dual": "the constraints' multipliers"}))
+            nlp.write(float(plan.t[0]), {"primal": plan.primal, "dual": plan.dual})
         scene = Scene(log, problem)
         scene.static(float(plan.t[0]), *plan_scene(plan, problem.plan))
         for k, t in enumerate(plan.t):
@@ -52,4 +60,9 @@ def load_plan(path):
     st, ef, ee = run.topic("/plan/state"), run.topic("/plan/effort"), run.topic("/plan/end_effector")
     zeta = np.hstack([st["nu"], st["qdot"]])
     stats = dict(run.summary)
-    return Plan(st.t, st["eta"], st["q"], zeta, ee["position"], ef["thrust"], ef["joint_torque"], ef["tau"], stats)
+    primal = dual = None
+    if "/plan/solver" in run.topics:
+        nlp = run.topic("/plan/solver")
+        primal, dual = np.asarray(nlp["primal"][0], float), np.asarray(nlp["dual"][0], float)
+    return Plan(st.t, st["eta"], st["q"], zeta, ee["position"], ef["thrust"], ef["joint_torque"], ef["tau"], stats,
+                primal, dual)
