@@ -410,7 +410,7 @@ class Planner:
         opti.minimize(J)
         self.J = J
         if s.solver == HYBRID:  # fatrop to a loose tolerance; the warm solver finishes
-            opti.solver("fatrop", self._solver_options("fatrop", warm=False, tol=HYBRID_TOLERANCE))
+            opti.solver("fatrop", self._solver_options("fatrop", warm=False, tol=max(HYBRID_TOLERANCE, s.tolerance)))
         else:
             opti.solver(s.solver, self._solver_options(s.solver, warm=False))
         # warm re-solves: a copy of the problem whose solver (``warm_solver``) starts near the
