@@ -180,9 +180,11 @@ def _paths_figure(results, colors, what: str):
     fig = _figure()
     ax3 = fig.add_subplot(1, 2, 1, projection="3d")
     top = fig.add_subplot(1, 2, 2)
+    drawn = []
     for r, c in zip(results, colors):
         p = r.eta[:, :3] if what == "vehicle" else r.ee
         pr = r.eta_ref[:, :3] if (what == "vehicle" and r.eta_ref is not None) else r.ee_ref
+        drawn += [p] + ([pr] if pr is not None else [])
         ax3.plot(p[:, 0], p[:, 1], p[:, 2], color=c, label=r.label)
         top.plot(p[:, 1], p[:, 0], color=c, label=r.label)
         top.plot(p[-1, 1], p[-1, 0], "o", color=c)
@@ -192,6 +194,14 @@ def _paths_figure(results, colors, what: str):
     ax3.set_xlabel("north x [m]")
     ax3.set_ylabel("east y [m]")
     ax3.set_zlabel("down z [m]")
+    # equal scale on the three axes (a cube around the paths, at least 10 cm wide)
+    pts = np.vstack(drawn)
+    mid = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+    half = max(0.05, 0.5 * float(np.max(pts.max(axis=0) - pts.min(axis=0))))
+    ax3.set_xlim(mid[0] - half, mid[0] + half)
+    ax3.set_ylim(mid[1] - half, mid[1] + half)
+    ax3.set_zlim(mid[2] - half, mid[2] + half)
+    ax3.set_box_aspect((1.0, 1.0, 1.0))
     ax3.invert_zaxis()  # NED: down is down
     ax3.set_title(f"{what.replace('_', ' ')} path (NED)")
     top.set_xlabel("east y [m]")
