@@ -324,6 +324,28 @@ def test_cli_sweep_runs_resumes_and_refuses(tmp_path):
     assert "Traceback" not in r.stderr
 
 
+def test_cli_unreachable_scheduler_fails_in_seconds(tmp_path):
+    """A ``--scheduler`` nobody listens on: one line naming it, exit status 2, after the
+    5 s connect timeout rather than Dask's 30 s; no row recorded."""
+    import socket
+    import time
+
+    with socket.socket() as sock:  # a free local port, closed again: nothing listens there
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    f = tmp_path / "short.toml"
+    f.write_text(BASE + "\n" + SWEEP.replace("samples = 4", "samples = 2"))
+    t0 = time.perf_counter()
+    r = uvms("sweep", str(f), "--scheduler", f"tcp://127.0.0.1:{port}", "--out", str(tmp_path / "c"))
+    wall = time.perf_counter() - t0
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"--scheduler tcp://127.0.0.1:{port}" in lines[0] and "cannot connect" in lines[0]
+    assert wall < 25, wall
+    runs = tmp_path / "c" / "runs.csv"
+    assert not runs.exists() or len(runs.read_text().strip().splitlines()) <= 1  # a header at most
+
+
 @pytest.mark.parametrize("args, needle", [
     (["--controller", "pid"], "'pid' is not available"),
     (["single_cylinder"], "has no [sweep] table"),

@@ -204,6 +204,10 @@ def _terminate_as_interrupt():
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
+#: seconds to reach an existing Dask scheduler (``--scheduler``)
+SCHEDULER_TIMEOUT_S = 5.0
+
+
 def _run_on_dask(text: str, todo, scheduler, workers, record) -> None:
     """Submit every run, record rows as they complete (``as_completed``); a task whose worker
     died is recorded as failed too."""
@@ -212,9 +216,13 @@ def _run_on_dask(text: str, todo, scheduler, workers, record) -> None:
     cluster = None if scheduler is not None else local_cluster(workers)
     try:
         try:
-            client = Client(scheduler if scheduler is not None else cluster, set_as_default=False)
-        except OSError as e:
-            raise UVMSError(f"--scheduler {scheduler}: cannot connect ({e})") from None
+            if scheduler is not None:  # fail in seconds, not after Dask's default 30 s
+                client = Client(scheduler, set_as_default=False, timeout=SCHEDULER_TIMEOUT_S)
+            else:
+                client = Client(cluster, set_as_default=False)
+        except OSError as e:  # (TimeoutError included)
+            raise UVMSError(f"--scheduler {scheduler}: cannot connect within {SCHEDULER_TIMEOUT_S:g} s "
+                            f"({type(e).__name__}: {e})") from None
         with client:
             text_f = client.scatter(text, broadcast=True)
             futures = {client.submit(run_sample, text_f, sample, c, pure=False, retries=0): (sample, c)
