@@ -129,6 +129,13 @@ def _rk4(f, x, u, h, steps):
     return x
 
 
+def _ball(p, center, radius: float):
+    """``(expr, lower, upper)``: ``|p - center| <= radius`` written smoothly as
+    ``(|p - c|^2 - r^2) / (2 r) <= 0``, which is ``|p - c| - r`` to first order at the boundary:
+    a violation in metres (the plain squared distance would turn the solver's 1e-8 into 1e-6 m)."""
+    return (ca.sumsqr(p - ca.DM(center)) - radius**2) / (2 * radius), -radius / 2, 0.0
+
+
 class PathConstraints:
     """The ``[plan]``'s bounds at every knot after the start, on the physical state
     ``x = [eta; q; nu; qdot]``: joint positions and velocities, depth, roll and pitch,
@@ -451,8 +458,7 @@ class Planner:
                         s.goal_eta_tolerance))
         pe, Re = self.ee(xN)
         if s.goal_end_effector is not None:
-            out.append(("goal end-effector position", ca.sumsqr(pe - ca.DM(s.goal_end_effector)), 0.0,
-                        s.goal_end_effector_tolerance**2))
+            out.append(("goal end-effector position", *_ball(pe, s.goal_end_effector, s.goal_end_effector_tolerance)))
         if s.goal_rpy is not None:
             Rg = ca.DM(sp.rpy_matrix(NB, *s.goal_rpy))
             cos_err = (ca.trace(Rg.T @ ca.reshape(Re, 3, 3)) - 1) / 2
@@ -464,7 +470,7 @@ class Planner:
     def waypoint_constraint(self, x, w):
         """``(name, expr, lower, upper)`` of an end-effector waypoint ``w`` at state ``x``."""
         pe, _ = self.ee(x)
-        return (f"end-effector waypoint at {w.t:g} s", ca.sumsqr(pe - ca.DM(w.position)), 0.0, w.tolerance**2)
+        return (f"end-effector waypoint at {w.t:g} s", *_ball(pe, w.position, w.tolerance))
 
     def waypoint_knots(self) -> dict:
         """Knot index -> EEWaypoint (each waypoint on its nearest knot)."""
