@@ -280,6 +280,11 @@ class Planner:
         w = s.weights or {k: (1.0 if k == s.objective else 0.0) for k in ("effort", "energy", "time")}
         self.weights = w
         reg = 1e-2 * ca.sumsqr(x[6 + n:])  # small velocity regularisation: removes flat directions
+        # the initial guess's inverse dynamics at every knot in one call (the numpy model takes
+        # 4 ms a knot)
+        zd = ca.SX.sym("zd", self.nv)
+        self._guess_rnea = ca.Function("guess_rnea", [x, zd], [m.inverse_dynamics(x[6:6 + n], x[0:6], x[6 + n:], zd,
+                                                                                  Vc)]).map(s.knots)
         self.L = ca.Function("stage_cost", [x, u, h], [h * (w["effort"] * effort + w["energy"] * power + reg)],
                              ["x", "u", "h"], ["cost"])
         self.compile_reason = "not requested" if not s.compile else "multiple shooting is expanded, not compiled"
@@ -492,7 +497,6 @@ class Planner:
         from ruckig import InputParameter, Ruckig, Trajectory
 
         s, n, N = self.s, self.n, self.s.knots
-        m = self.model
         start = np.r_[s.start_eta, s.start_q]
         goal = np.r_[s.goal_eta if s.goal_eta is not None else s.start_eta,
                      s.q_guess if s.q_guess is not None else s.start_q]
@@ -523,12 +527,8 @@ class Planner:
                 X[k, -1] = T
         h = T / N
         Bp = np.linalg.pinv(self.B)
-        # inverse dynamics at every knot in one call (SX, mapped): the numpy model takes 4 ms a knot
-        xs, zd = ca.SX.sym("x", self.nphys), ca.SX.sym("zd", self.nv)
-        rnea = ca.Function("guess_rnea", [xs, zd], [m.inverse_dynamics(xs[6:6 + n], xs[0:6], xs[6 + n:], zd,
-                                                                         ca.DM(s.current))]).map(N)
         Z = X[:, 6 + n:self.nphys]
-        tau = np.array(rnea(X[:N, :self.nphys].T, ((Z[1:] - Z[:-1]) / h).T)).T
+        tau = np.array(self._guess_rnea(X[:N, :self.nphys].T, ((Z[1:] - Z[:-1]) / h).T)).T
         U = np.clip(np.hstack([tau[:, :6] @ Bp.T, tau[:, 6:]]), self.lb_u, self.ub_u)
         return X, U
 
