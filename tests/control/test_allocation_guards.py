@@ -1,5 +1,5 @@
 """Guards written from the mutation run of ``uvms_opt/control/allocation.py`` (README,
-"Tests"): the paths and fields that every other allocation test let through --
+"Mutation testing"): the paths and fields that every other allocation test let through --
 the fallbacks when the QP solver gives up, the joint torques and the saturation flag off the
 compiled shortcut, the fields of the shortcut and no-thruster results, the configuration's
 validation and its messages.  Expected thrusts are the unconstrained optimum

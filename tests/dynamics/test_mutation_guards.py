@@ -1,4 +1,4 @@
-"""Guards written from the mutation runs of the dynamics code (README, "Tests"):
+"""Guards written from the mutation runs of the dynamics code (README, "Mutation testing"):
 each test kills mutants of ``uvms_opt/dynamics/hydro.py``, ``spatial.py`` or ``integrators.py``
 that every other dynamics test let through, by checking the code term by term against
 numbers written out here.

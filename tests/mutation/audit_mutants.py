@@ -4,7 +4,8 @@ aimed at each: a mutant the fast lane does not kill is a bug the tests would let
 Each mutant is an exact text substitution (``old -> new``; every ``old`` must occur exactly
 once in its file, so a mutant whose code has moved fails loudly instead of testing nothing).
 It is applied, alone, to a temporary copy of the repository (``uvms_opt/``, ``cli/``,
-``problems/``, ``tests/``, ``pyproject.toml``, ``README.md``; ``uvms_opt/cli`` and
+``problems/``, ``tests/``, ``pyproject.toml``, ``README.md``, and ``LICENSE``, ``.ci/``,
+``docs/`` that some tests read; ``uvms_opt/cli`` and
 ``uvms_opt/problems`` are symlinks to ``../cli`` and ``../problems``, as the installed package
 maps them), and ``python -m pytest -m "not slow" -x -q -n 0 -p no:cacheprovider <files>`` runs
 with the copy as the working directory and first on ``PYTHONPATH`` (subprocesses of the tests
@@ -65,7 +66,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-COPIED = ("uvms_opt", "cli", "problems", "tests", "pyproject.toml", "README.md")
+# the package, its data and tests, and what the tests read beside them (.ci/run, docs/)
+COPIED = ("uvms_opt", "cli", "problems", "tests", "pyproject.toml", "README.md", "LICENSE", ".ci", "docs")
 PYTEST_ARGS = ("-m", "not slow", "-x", "-q", "-n", "0", "-p", "no:cacheprovider")
 FAST_LANE = ("tests",)
 
@@ -129,7 +131,8 @@ MUTANTS = (
     Mutant("M13", "uvms_opt/control/mpc/controller.py", "disturbance observer update sign flipped",
            (("self.d_hat += self.s.observer_gain * (M @ ez) / dt_obs",
              "self.d_hat -= self.s.observer_gain * (M @ ez) / dt_obs"),),
-           ("tests/control/test_mpc.py",)),
+           # the observer's own test (a closed-loop tracking threshold also fails, later)
+           ("tests/control/test_mpc.py::test_disturbance_observer_recovers_a_constant_body_wrench",)),
     Mutant("M14", "uvms_opt/dynamics/spatial.py", "rpy_matrix returns its transpose",
            (("        [-sth, cth * sph, cth * cph],\n    ])\n", "        [-sth, cth * sph, cth * cph],\n    ]).T\n"),),
            ("tests/dynamics/test_pinocchio.py", "tests/dynamics/test_spatial.py")),

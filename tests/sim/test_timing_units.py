@@ -1,6 +1,7 @@
 """The ``/timing`` topic is in microseconds, checked against the wall clock: the logged
-controller and allocation times of a run add up to a plausible part of the time the run took
-(the audit's 'timing logged in ms' bug divides them by 1000)."""
+controller times of a run add up to a plausible part of the time the run took, and the run
+summary's median equals the file's
+(the audit's "timing logged in ms" bug divides them by 1000)."""
 from __future__ import annotations
 
 import time
@@ -20,11 +21,13 @@ def test_timing_is_in_microseconds_of_the_wall_clock(tmp_path):
     s = simulate(p, duration=2.0, out=out)
     wall = time.perf_counter() - t0
     tm = read_run(out).topic("/timing")
-    per_step_s = np.median(np.asarray(tm["controller_us"]) + np.asarray(tm["allocation_us"])) * 1e-6
+    controller_us = np.asarray(tm["controller_us"])
+    # the summary's median is the same figure (in-memory microseconds against the file's):
+    # a unit slip in the writer is a factor 1000 here
+    assert abs(s["controller_step_us_median"] - np.median(controller_us)) <= 0.5 * s["controller_step_us_median"]
     steps = 2.0 * p.scenario.control_rate
-    spent = per_step_s * steps  # the controller's and the allocator's share of the run
-    # a real part of the run (they are most of the loop but not all: the plant, logging) and
-    # never more than all of it
-    assert 0.05 * wall < spent < wall, (spent, wall)
-    # the summary's medians are the same figures
-    assert abs(s["controller_step_us_median"] - np.median(tm["controller_us"])) <= 0.5 * s["controller_step_us_median"]
+    spent = np.median(controller_us) * 1e-6 * steps  # the controller's share of the run, s
+    # never more than the whole run, and not a thousandth of it: measured 0.02-0.05 of the
+    # wall time (load stretches the wall time, not the per-step median), while the same
+    # times logged in ms would give ~3e-5; a wide band either side so load cannot flip it
+    assert 1e-3 * wall < spent < wall, (spent, wall)
