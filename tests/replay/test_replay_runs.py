@@ -25,8 +25,11 @@ DURATION = 3.0  # s simulated
 RATES = {"interpolated": (1000, 100), "zero-order hold": (200, 200)}
 #: measured RMS errors of the coupled prediction against the simulation over 3 s (roll rad,
 #: pitch rad, position m): interpolated 3.9e-7, 2.3e-6, 2.8e-6; zero-order hold 4.3e-7,
-#: 6.6e-7, 1.4e-7.  Bounds: ~3x.
-BOUNDS = {"interpolated": (1.2e-6, 7e-6, 8e-6), "zero-order hold": (1.3e-6, 2e-6, 4.5e-7)}
+#: 6.6e-7, 1.4e-7 (2026-12-15, the figures of the README).  Bounds: 2x (they were ~3x).
+BOUNDS = {"interpolated": (8e-7, 4.6e-6, 5.6e-6), "zero-order hold": (8.6e-7, 1.4e-6, 3e-7)}
+#: coupling off (the arm held, same thrust), both modes (roll rad, pitch rad, position m): measured
+#: 0.078, 0.0315, 0.0116 (README: 0.08, 0.03, 1.2 cm); asserted within [0.85x, 1.15x] of that
+COUPLING_OFF = (0.078, 0.0315, 0.0116)
 EXACT = {"current_variation": "0.0", "sigma_c": "[0.0, 0.0, 0.0, 0.0, 0.0, 0.0]", "vortex_shedding": "false",
          "added_mass_error": "0.0", "damping_error": "0.0"}
 
@@ -76,6 +79,8 @@ def test_the_replay_reproduces_the_simulation(runs, mode):
     assert off["roll_rms_rad"] > max(0.01, 1000 * c["roll_rms_rad"]), off
     assert off["pitch_rms_rad"] > max(0.01, 1000 * c["pitch_rms_rad"]), off
     assert off["position_rms_m"] > max(0.005, 1000 * c["position_rms_m"]), off
+    got_off = (off["roll_rms_rad"], off["pitch_rms_rad"], off["position_rms_m"])
+    assert all(0.85 * x < g < 1.15 * x for g, x in zip(got_off, COUPLING_OFF)), (mode, got_off)
     assert s["pitch_rms_gain_rad"] > 0.01
     # the predicted body velocity too (the state the simulation logged)
     nu = read_run(run).topic(STATE_TOPIC)["nu"]

@@ -103,6 +103,23 @@ def test_coupled_beats_coupling_off_on_the_trials(results):
         assert np.ptp(r.eta["at_rest"], axis=0).max() == 0.0
 
 
+def test_traj012_1_figures_of_the_readme(results):
+    """The README's trial figure (traj012-1): the arm tips the vehicle by about 12 deg in pitch
+    and in roll, the coupled model follows it to RMS 1.35 deg pitch and 0.76 deg roll, coupling
+    off is off by about 9 deg.  Measured on this decimated copy (2026-12-15): largest departure
+    from the initial attitude 12.0 deg pitch, 12.4 deg roll; coupled RMS 1.349 deg pitch, 0.763
+    deg roll; coupling off 8.86 deg pitch, 9.13 deg roll.  The replay is deterministic, so the
+    bands are the figures' rounding, not a factor."""
+    r = results["traj012-1"]
+    tipped = np.degrees(np.abs(r.measured_eta[:, 3:5] - r.measured_eta[0, 3:5]).max(axis=0))
+    assert 11.0 < tipped[1] < 13.0 and 11.5 < tipped[0] < 13.5, tipped  # pitch, roll
+    s = r.summary
+    coupled = np.degrees([s["coupled"]["pitch_rms_rad"], s["coupled"]["roll_rms_rad"]])
+    off = np.degrees([s["coupling_off"]["pitch_rms_rad"], s["coupling_off"]["roll_rms_rad"]])
+    assert 1.25 < coupled[0] < 1.45 and 0.7 < coupled[1] < 0.85, coupled
+    assert np.all((8.0 < off) & (off < 10.0)), off
+
+
 def test_the_result_file(tmp_path, problem, results):
     r = results["traj012-1"]
     out = tmp_path / "r.mcap"

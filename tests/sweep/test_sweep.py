@@ -288,6 +288,9 @@ def test_shipped_default_sweep():
     assert (st.added_mass_scale.low, st.added_mass_scale.high) == (0.8, 1.2)
     assert (st.payload_mass.low, st.payload_mass.high) == (0.0, 1.0)
     assert st.thruster_failure_probability == 0.02 and 0 < st.duration <= 20
+    # the rest of the README's sentence: "from any heading", damping +-20 %, 10 s per run
+    assert (st.current_direction.low, st.current_direction.high) == (-math.pi, math.pi)
+    assert (st.damping_scale.low, st.damping_scale.high) == (0.8, 1.2) and st.duration == 10.0
     assert all(uvms_opt.load_problem(n).sweep is not None for n in SHIPPED)  # every verb on every problem
 
 
