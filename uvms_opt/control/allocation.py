@@ -323,8 +323,8 @@ class Allocator:
         self._actuation, self._active, self._H, self._BtW = act, active, H, Ba.T * w
         self._K = np.linalg.solve(H, Ba.T * w) if n else np.zeros((0, 6))
         shortcut = n == self.n_thrusters and n and self.settings.unconstrained_shortcut
-        self._fast = self._build_fast(lb, ub) if shortcut else None
         self._lb, self._ub = lb, ub
+        self._fast = self._build_fast() if shortcut else None
         self._lb_sat, self._ub_sat = lb + SATURATION_TOLERANCE, ub - SATURATION_TOLERANCE
         self._backend, self._polisher = backend, polisher
         self._polish = backend is not None and ((not backend.exact) if s.polish is None else s.polish)
@@ -400,23 +400,40 @@ class Allocator:
         return Allocation(thrust=thrust, joint_torque=joint, wrench=wrench, residual=tau_r - wrench, saturated=sat,
                           status=status, solver_status=solver_status, iterations=iters, solve_time_s=solve_time)
 
-    def _build_fast(self, lb, ub):
-        """The unconstrained shortcut as one compiled function (see ``QPSettings``):
+    @property
+    def has_shortcut(self) -> bool:
+        """True when the compiled unconstrained shortcut is in use (every thruster working and
+        ``QPSettings.unconstrained_shortcut``): :meth:`shortcut_expressions` is then valid."""
+        return self._fast is not None
+
+    def shortcut_expressions(self, tau_r, tau_m) -> tuple:
+        """The unconstrained shortcut (see ``QPSettings``) on CasADi SX columns ``tau_r`` (6)
+        and ``tau_m`` (N): ``(thrust, joint_torque, wrench, residual, inside, joint_clipped)``,
+        ``inside`` 1 when every thrust lies strictly inside its bounds (then ``thrust`` is the
+        exact QP optimum), ``joint_clipped`` 1 when a joint torque was saturated.  With every
+        thruster working only (the shortcut's bounds are those of all thrusters)."""
+        import casadi as ca
+
+        lb, ub = self._lb, self._ub
+        x = ca.DM(self._K) @ tau_r
+        inside = 1
+        for i in range(x.numel()):
+            inside = inside * (x[i] > lb[i] + SATURATION_TOLERANCE) * (x[i] < ub[i] - SATURATION_TOLERANCE)
+        mt = ca.DM(self.max_torque)
+        joint = ca.fmin(ca.fmax(tau_m, -mt), mt)
+        clipped = ca.mmax(ca.fabs(joint - tau_m)) > 0
+        wrench = ca.DM(self.configuration_matrix) @ x
+        return x, joint, wrench, tau_r - wrench, inside, clipped
+
+    def _build_fast(self):
+        """The unconstrained shortcut as one compiled function (:meth:`shortcut_expressions`):
         ``(tau_r, tau_m) -> (thrust, joint_torque, wrench, residual, inside, joint_clipped)``."""
         import casadi as ca
 
         from uvms_opt.dynamics.codegen import FastFunction, compile_functions
 
         tr, tm = ca.SX.sym("tau_r", 6), ca.SX.sym("tau_m", len(self.max_torque))
-        x = ca.DM(self._K) @ tr
-        inside = 1
-        for i in range(x.numel()):
-            inside = inside * (x[i] > lb[i] + SATURATION_TOLERANCE) * (x[i] < ub[i] - SATURATION_TOLERANCE)
-        mt = ca.DM(self.max_torque)
-        joint = ca.fmin(ca.fmax(tm, -mt), mt)
-        clipped = ca.mmax(ca.fabs(joint - tm)) > 0
-        wrench = ca.DM(self.configuration_matrix) @ x
-        fn = ca.Function("allocation_shortcut", [tr, tm], [x, joint, wrench, tr - wrench, inside, clipped])
+        fn = ca.Function("allocation_shortcut", [tr, tm], list(self.shortcut_expressions(tr, tm)))
         fns, _, _ = compile_functions([fn], "allocation_shortcut")  # cached by a hash of the C code
         return FastFunction(fns[fn.name()])
 

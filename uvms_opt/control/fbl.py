@@ -14,8 +14,10 @@ task rows of the end-effector pose (position NED; orientation error as the rotat
 with ``lam = controller.task_damping`` (0 gives the exact law; a small value keeps joint
 rates bounded when model errors drift the arm towards a task singularity).
 
-The law is one compiled CasADi function per controller; the integrators are updated in numpy
-(rectangle rule at the control period).
+The law is one compiled CasADi function per controller; ``M a + n`` is evaluated as one
+inverse-dynamics pass (recursive Newton-Euler at the commanded acceleration ``a``: the same
+force, in 40 % of the operations of forming ``M`` and ``n``).  The integrators are updated in
+numpy (rectangle rule at the control period).
 """
 from __future__ import annotations
 
@@ -60,7 +62,7 @@ def build_joint_law(model) -> ca.Function:
     edot = ca.vertcat(eta_dot - edd, zeta[6:] - qdd_)
     a = ca.vertcat(eddd, qddd_) - kp * e - kd * edot - ki * integ
     a_nu = JRi @ (a[0:6] - JRd_nu)
-    tau = model.mass_matrix(q) @ ca.vertcat(a_nu, a[6:]) + model.bias_forces(q, eta, zeta, cur)
+    tau = model.inverse_dynamics(q, eta, zeta, ca.vertcat(a_nu, a[6:]), cur)  # = M [a_nu; v] + n
     return ca.Function("fbl_joint_law", sym.inputs(),
                        [tau, e, edot])
 
@@ -98,7 +100,7 @@ def build_task_law(model) -> ca.Function:
     a = xi_ddot_d - kp * e - kd * edot - ki * integ
     # damped least squares (J^T J + lam^2 I)^-1 J^T: the exact inverse for lam = 0
     zdot_cmd = ca.solve(J.T @ J + lam**2 * ca.DM.eye(nv), J.T @ (a - Jd @ zeta))
-    tau = model.mass_matrix(q) @ zdot_cmd + model.bias_forces(q, eta, zeta, cur)
+    tau = model.inverse_dynamics(q, eta, zeta, zdot_cmd, cur)  # = M zeta_dot_cmd + n
     return ca.Function("fbl_task_law", sym.inputs() + [lam],
                        [tau, e, edot])
 
@@ -130,6 +132,7 @@ class FeedbackLinearization:
         self.ki = np.r_[g1.ki, second.ki]
         self.current = np.zeros(3) if current is None else np.asarray(current, float)
         law = build_task_law(model) if self.kind == "fbl_task" else build_joint_law(model)
+        self.function = law  # the symbolic law (the fused loop step of uvms_opt.sim.fused inlines it)
         if compile:
             fns, _, _ = compile_functions([law], law.name())
             law = fns[law.name()]
@@ -139,6 +142,13 @@ class FeedbackLinearization:
         ins[7][:], ins[8][:], ins[9][:], ins[10][:] = self.kp, self.kd, self.ki, self.current
         if self.kind == "fbl_task":
             ins[11][...] = settings.task_damping
+
+    @property
+    def parameters(self) -> list[np.ndarray]:
+        """The law's constant inputs after the integral, in the order of :attr:`function`'s
+        inputs: ``kp``, ``kd``, ``ki`` (nv each), the assumed current (3, NED m/s) and, for
+        "fbl_task", the damping ``lam`` (1)."""
+        return self._law.inputs[7:]
 
     def reset(self):
         self.integral[:] = 0.0

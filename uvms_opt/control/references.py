@@ -63,6 +63,7 @@ class WaypointReference:
         self.segment = 0
         self.hold_left = 0.0
         self._pos, self._vel, self._acc = p0.copy(), np.zeros(self.n_dof), np.zeros(self.n_dof)
+        self._current = _reference(self._pos, self._vel, self._acc)  # views: built once
         self.finished = not self.waypoints
         if self.waypoints:
             self._target(0)
@@ -74,8 +75,9 @@ class WaypointReference:
         self.inp.target_acceleration = [0.0] * self.n_dof
 
     def current(self) -> Reference:
-        """The reference now (views into the filter's buffers: valid until the next step)."""
-        return _reference(self._pos, self._vel, self._acc)
+        """The reference now (views into the filter's buffers, updated in place by every step:
+        the same object each time)."""
+        return self._current
 
     def step(self) -> Reference:
         """Advance the reference by one period and return it."""

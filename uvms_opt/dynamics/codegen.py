@@ -2,7 +2,8 @@
 disk and called with little overhead.
 
 :func:`compile_functions` serves every compiled path of the package (the model's hot
-functions, the plant's RK4 step, the feedback-linearisation laws, the MPC's stage functions,
+functions, the plant's RK4 step, the feedback-linearisation laws and the fused FBL control
+period of :mod:`uvms_opt.sim.fused`, the MPC's stage functions,
 the planner's stage functions with their derivatives from :func:`with_derivatives`, the
 allocator's unconstrained shortcut and the Foxglove frame tree): it writes the functions to
 C with CasADi's code generator, compiles them with the system C compiler (``$CC``, else
@@ -21,7 +22,7 @@ end-effector pose); ``CompiledModel.compiled`` and ``reason`` say whether they a
 
 :class:`FastFunction` calls a function through ``Function.buffer()``: preset numpy input
 and output buffers, no per-call conversion (about 1 us instead of 35 us for numpy
-arguments).
+arguments); :meth:`FastFunction.bind_input` makes an owner's array an input buffer.
 """
 from __future__ import annotations
 
@@ -300,6 +301,15 @@ class FastFunction:
         if self.batch is not None:
             return (self.batch, r * c // self.batch)
         return (r,) if c == 1 else (r, c)
+
+    def bind_input(self, i: int, array: np.ndarray) -> None:
+        """Make ``array`` (float64, C-contiguous, the size of input ``i``) input buffer ``i``:
+        the function then reads it in place (state shared with its owner, no copy per call)."""
+        if array.dtype != np.float64 or not array.flags.c_contiguous or array.size != self.inputs[i].size:
+            raise ValueError(f"{self.name}: input {i} needs a C-contiguous float64 array of "
+                             f"{self.inputs[i].size} numbers")
+        self._buf.set_arg(i, memoryview(array))  # type: ignore[call-arg, arg-type]  # the stubs miss this overload
+        self.inputs[i] = array  # kept alive with the buffer that points at it
 
     def eval(self):
         """Evaluate on the current input buffers."""

@@ -17,7 +17,8 @@ from json.encoder import encode_basestring_ascii as _json_string
 import numpy as np
 
 _CACHE_LIMIT = 4096  # entries of an encoder's key and format caches
-_FLOAT = "%.17g"  # 17 significant digits: every float64 reads back exactly
+#: the one number format of the result files: 17 significant digits, every float64 reads back exactly
+FLOAT_FORMAT = "%.17g"
 
 
 class MessageEncoder:
@@ -62,12 +63,12 @@ class MessageEncoder:
         n = len(xs)
         fmt = self._formats.get(n)
         if fmt is None:
-            fmt = "[" + ",".join((_FLOAT,) * n) + "]"
+            fmt = "[" + ",".join((FLOAT_FORMAT,) * n) + "]"
             if len(self._formats) < _CACHE_LIMIT:
                 self._formats[n] = fmt
         s = fmt % tuple(xs)  # TypeError unless all numbers
         if "n" in s:  # only "nan", "inf" contain an n
-            s = "[" + ",".join(["null" if "n" in (f := _FLOAT % x) else f for x in xs]) + "]"
+            s = "[" + ",".join(["null" if "n" in (f := FLOAT_FORMAT % x) else f for x in xs]) + "]"
         return s
 
     def _value(self, v) -> str:
@@ -109,7 +110,7 @@ class MessageEncoder:
 
 
 def _number(x: float) -> str:
-    s = _FLOAT % x
+    s = FLOAT_FORMAT % x
     return "null" if "n" in s else s
 
 

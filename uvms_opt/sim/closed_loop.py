@@ -19,9 +19,15 @@ the summary.  It is built in three steps:
   exceeded them (``command_bound_violation``).
 * loop (:class:`_Loop`, one :meth:`~_Loop.step` per control period): thruster failures due,
   ``reference.step()``, ``controller.step(t, state, reference)``, allocation,
-  ``simulator.step(applied)``.  At the scenario's ``log_rate`` the state, reference, efforts,
-  errors and timings are logged, with the Foxglove 3D topics of :mod:`uvms_opt.results.foxglove`,
-  and each MPC solve as it happens (``/mpc``).
+  ``simulator.step(applied)``.  With feedback linearisation on the compiled paths and every
+  thruster working, the law, the allocation and the plant step are one compiled call
+  (:mod:`uvms_opt.sim.fused`), the exact QP and the plant's own step taking over in a period
+  whose allocation saturates; after a thruster failure the loop runs unfused.  At the
+  scenario's ``log_rate`` the state, reference, efforts, errors and timings are logged
+  (:mod:`uvms_opt.sim.topics`), with the Foxglove 3D topics of :mod:`uvms_opt.results.foxglove`,
+  and each MPC solve as it happens (``/mpc``).  In a fused period ``/timing.controller_us`` is
+  the whole compiled call (law, allocation and plant step) and ``allocation_us`` the QP's time
+  where it ran, else 0.
 * finish (:meth:`_Loop.summary`): the figures of :mod:`uvms_opt.sim.metrics` and their
   ``warnings`` (:func:`~uvms_opt.sim.metrics.run_warnings`: wrench missed, actuators at their
   limits, an unconverged plan tracked; computed once from the figures, not per step), stored
@@ -44,11 +50,12 @@ from uvms_opt.control.fbl import FeedbackLinearization
 from uvms_opt.control.references import ReferenceTable, WaypointReference
 from uvms_opt.control.types import AllocatingController, Command, Controller, ReferenceSource
 from uvms_opt.dynamics.actuation import ThrusterActuation
-from uvms_opt.results.format import EFFORT_TOPIC, ERROR_TOPIC, MPC_TOPIC, REFERENCE_TOPIC, STATE_TOPIC, TIMING_TOPIC
 from uvms_opt.results.foxglove import Scene, plan_scene, waypoint_scene
-from uvms_opt.results.writer import RunLog, array_schema
+from uvms_opt.results.writer import RunLog
+from uvms_opt.sim.fused import FusedAllocation, FusedFBLStep
 from uvms_opt.sim.metrics import TrackingMetrics, run_warnings, solver_summary
-from uvms_opt.sim.plant import DivergenceError, Simulator
+from uvms_opt.sim.plant import DivergenceError, SimState, Simulator
+from uvms_opt.sim.topics import MPCLog, run_channels
 
 if TYPE_CHECKING:
     from uvms_opt.config.problem import Problem
@@ -75,11 +82,19 @@ def current_function(scenario):
     direction = v0 / speed if speed > 0 else np.array([1.0, 0.0, 0.0])
     if amp == 0.0:
         return lambda t: v0
-    return lambda t: v0 + amp * math.sin(2 * math.pi * t / period) * direction
+    (x0, x1, x2), (d0, d1, d2) = v0.tolist(), direction.tolist()
+
+    def current(t: float) -> np.ndarray:
+        # v0 + (amp sin(2 pi t / T)) d in scalars: a third of the numpy version's time per period
+        s = amp * math.sin(2 * math.pi * t / period)
+        return np.array((x0 + s * d0, x1 + s * d1, x2 + s * d2))
+
+    return current
 
 
 def simulate(problem, controller: str | None = None, duration: float | None = None, out: str | Path | None = None,
-             progress=None, compile: bool = True, plan=None, compile_plant: bool | None = None) -> dict:
+             progress=None, compile: bool = True, plan=None, compile_plant: bool | None = None,
+             fused: bool | None = None) -> dict:
     """Run the problem's scenario in closed loop and return the summary (JSON-ready dict; its
     ``warnings`` key lists, one line each, what makes the run doubtful although it finished:
     :func:`uvms_opt.sim.metrics.run_warnings`).
@@ -101,13 +116,20 @@ def simulate(problem, controller: str | None = None, duration: float | None = No
         Track this plan (cubic Hermite through its knots) instead of the scenario's waypoints,
         from its start state; the default duration is the plan's horizon plus
         :data:`PLAN_SETTLE_S`.
+    fused : bool, optional
+        With ``fbl`` or ``fbl_task`` and the compiled paths, run each period as one compiled
+        call (:mod:`uvms_opt.sim.fused`; the exact QP where the allocation saturates); the
+        result equals the unfused path's (to rounding).  False: the unfused path.  Default:
+        fused unless ``compile_plant`` is given (a caller that decides per run whether to
+        compile the plant, as a sweep whose plant differs from run to run does, would pay a
+        second compilation per run for the fused call).
 
     Raises
     ------
     DivergenceError
         after the result file has been written, if the plant diverged.
     """
-    setup = _build(problem, controller, duration, plan, compile, compile_plant)
+    setup = _build(problem, controller, duration, plan, compile, compile_plant, fused)
     with contextlib.ExitStack() as stack:
         log = None if out is None else stack.enter_context(RunLog(out, problem_text=problem.text, kind="simulation"))
         loop = _Loop(setup, progress)
@@ -217,12 +239,13 @@ class _Setup:
     controller: Controller
     mpc: AllocatingController | None  # the controller again, if it allocates the thrust itself
     allocate: _QPAllocation | _CommandLimits
+    fused: FusedFBLStep | None  # the fused period (fbl, compiled, every thruster working)
     actuation: ThrusterActuation
     end_effector: object  # the compiled end-effector pose, or None
     head: dict  # the summary's first keys
 
 
-def _build(problem, controller, duration, plan, compile, compile_plant) -> _Setup:
+def _build(problem, controller, duration, plan, compile, compile_plant, fused: bool | None = None) -> _Setup:
     """The plant, reference, controller and allocation of a run (the arguments of :func:`simulate`)."""
     sc = problem.scenario
     settings = problem.controller if controller is None else replace(problem.controller, type=controller)
@@ -242,19 +265,25 @@ def _build(problem, controller, duration, plan, compile, compile_plant) -> _Setu
         ref = WaypointReference(sc.initial_eta, sc.initial_q, sc.waypoints, problem.reference, dt)
     else:
         ref = plan.reference(dt)
-    mpc = None
+    mpc = step = None
     ctrl: Controller
     allocate: _QPAllocation | _CommandLimits
     if settings.type == "mpc":
         ref, mpc = _mpc(problem, nominal, ref, steps, dt, sc.current, compile)
         ctrl, allocate = mpc, _CommandLimits(actuation)
     else:
-        ctrl = FeedbackLinearization(nominal, settings, dt, current=sc.current, compile=compile)
-        allocate = _QPAllocation(problem, sorted(actuation.failed))
+        fbl = FeedbackLinearization(nominal, settings, dt, current=sc.current, compile=compile)
+        ctrl, allocate = fbl, _QPAllocation(problem, sorted(actuation.failed))
+        if fused is None:
+            fused = compile_plant is None
+        if fused and compile and sim.compiled and allocate.allocator.has_shortcut:
+            step = FusedFBLStep(fbl, allocate.allocator, sim)
+            if not step.compiled:  # interpreted, the fused call would be far slower than the parts
+                step = None
     ee = nominal.compiled().end_effector_pose if compile else None
     head = _summary_head(problem, sc, settings.type, T, plan is None)
-    return _Setup(problem, sc, settings.type, plan, dt, steps, nominal, sim, ref, ctrl, mpc, allocate, actuation, ee,
-                head)
+    return _Setup(problem, sc, settings.type, plan, dt, steps, nominal, sim, ref, ctrl, mpc, allocate, step,
+                  actuation, ee, head)
 
 
 def _plant(nominal, sc, dt: float, compile: bool) -> Simulator:
@@ -300,6 +329,7 @@ class _Loop:
         sc, model = setup.scenario, setup.model
         self.dt, self.steps, self.sim = setup.dt, setup.steps, setup.sim
         self.ref, self.ctrl, self.mpc, self.allocate = setup.reference, setup.controller, setup.mpc, setup.allocate
+        self.fused = setup.fused
         self.failures = _Failures(sc.thruster_failures)
         n = model.n_joints
         self.metrics = TrackingMetrics(model.nv, setup.actuation.n_thrusters, n, setup.dt, list(range(6, 6 + n)),
@@ -311,17 +341,21 @@ class _Loop:
         self.state = setup.sim.reset(sc.initial_eta, sc.initial_q)
         self.channels: dict | None = None
         self.scene: Scene | None = None
-        self.mpc_log: _MPCLog | None = None
+        self.mpc_log: MPCLog | None = None
         self.wall0 = time.perf_counter()
 
     def attach(self, log: RunLog) -> None:
         """Register the run's topics on ``log`` and write the static 3D scene."""
         s = self.setup
-        self.channels = _channels(log, s.model.n_joints, s.actuation.n_thrusters)
+        self.channels = run_channels(log, s.model.n_joints, s.actuation.n_thrusters)
         if s.mpc is not None:
-            self.mpc_log = _MPCLog(log, s.model.nv)
+            self.mpc_log = MPCLog(log, s.model.nv)
         self.scene = Scene(log, s.problem)
         self.scene.static(0.0, *(waypoint_scene(s.problem) if s.plan is None else plan_scene(s.plan, s.problem.plan)))
+        # the run's clock (wall time, real-time factor) starts with the loop, not with this
+        # one-off set-up of the file (compiling or loading the frame tree, the static scene:
+        # about 0.1 s, which would halve the real-time factor of a 5 s run)
+        self.wall0 = time.perf_counter()
 
     def run(self) -> None:
         for k in range(self.steps):
@@ -335,6 +369,11 @@ class _Loop:
                 self.allocate.fail_thruster(i)
                 if self.mpc is not None:
                     self.mpc.fail_thruster(i)
+            if self.fused is not None:  # no shortcut with a failed thruster: unfused from now on
+                self.fused, self.state = None, self.sim.state()
+        if self.fused is not None:
+            self._step_fused(k, t, self.fused)
+            return
         state = self.state
         r = self.ref.step()
         cmd = self.ctrl.step(t, state, r)
@@ -351,11 +390,39 @@ class _Loop:
             self.mpc_log.write(t, self.mpc)
         self.state = self.sim.step(applied)
 
-    def _sample(self, k, t, state, r, cmd, a, t_alloc) -> None:
-        """A logged step: the end-effector error, the messages, the progress."""
-        ee_err = _ee_error(self.setup.model, self.setup.end_effector, state, r)
+    def _step_fused(self, k: int, t: float, f: FusedFBLStep) -> None:
+        """Period ``k`` as one compiled call (:mod:`uvms_opt.sim.fused`); where the allocation
+        saturates, the exact QP and the plant's own step, as :meth:`step`."""
+        r = self.ref.step()
+        a: Allocation | FusedAllocation
+        if f.evaluate(r.stacked()):
+            a, t_alloc, applied = f.allocated, 0.0, None
+        else:
+            t1 = time.perf_counter()
+            a = f.allocator.allocate(f.tau[:6], f.tau[6:])
+            t_alloc = time.perf_counter() - t1
+            applied = np.concatenate((a.wrench, a.joint_torque))
+        # f.q, f.nu, f.qdot: the state at t (views of the plant's buffer, advanced below)
+        e = f.error if self.joint_mode else np.concatenate([f.error[:6], f.q - r.q])
+        self.metrics.record(e, a, f.nu, f.qdot, f.time_s, t_alloc)
+        if k % self.log_every == 0:
+            state = cmd = None  # only the messages need them
+            if self.channels is not None:
+                state = SimState(t, f.eta.copy(), f.q.copy(), f.nu.copy(), f.qdot.copy(), f.quat.copy())
+                cmd = Command(*f.command_arrays(), f.time_s)
+            self._sample(k, t, state, r, cmd, a, t_alloc, float(f.out["end_effector_error"][0]))
+        if applied is None:
+            f.advance()
+        else:
+            self.sim.step(applied)
+
+    def _sample(self, k, t, state, r, cmd, a, t_alloc, ee_err: float | None = None) -> None:
+        """A logged step: the end-effector error (unless given), the messages, the progress."""
+        if ee_err is None:
+            ee_err = _ee_error(self.setup.model, self.setup.end_effector, state, r)
         self.metrics.record_end_effector(ee_err)
         if self.channels is not None and self.scene is not None:
+            assert state is not None and cmd is not None  # given whenever there are channels
             _log_step(self.channels, t, state, r, cmd, a, ee_err, cmd.compute_time_s, t_alloc)
             self.scene.write(t, state.q, state.eta)
         if self.progress:
@@ -399,58 +466,21 @@ def _ee_error(model, ee_fast, state, r) -> float:
 # --------------------------------------------------------------------------- logging
 
 
-def _channels(log, n, n_thr):
-    s = {
-        "state": log.channel(STATE_TOPIC, "uvms.State", array_schema(
-            {"eta": 6, "q": n, "nu": 6, "qdot": n}, "Plant state",
-            {"eta": "NED m, zyx Euler rad", "q": "rad", "nu": "body FRD m/s, rad/s", "qdot": "rad/s"})),
-        "reference": log.channel(REFERENCE_TOPIC, "uvms.Reference", array_schema(
-            {"eta": 6, "eta_dot": 6, "q": n, "qdot": n}, "Smoothed reference (Ruckig)",
-            {"eta": "NED m, zyx Euler rad", "eta_dot": "m/s, rad/s", "q": "rad", "qdot": "rad/s"})),
-        "effort": log.channel(EFFORT_TOPIC, "uvms.Effort", array_schema(
-            {"tau_commanded": 6 + n, "thrust": n_thr, "joint_torque": n, "wrench_allocated": 6, "residual": 6,
-             "saturated": None},
-            "Commanded and allocated efforts",
-            {"tau_commanded": "body wrench at CO [N, N m] then joint torques N m", "thrust": "N per thruster",
-             "joint_torque": "N m", "wrench_allocated": "body [N, N m]", "residual": "body [N, N m]",
-             "saturated": "1 if any thruster or joint torque at its limit"})),
-        "error": log.channel(ERROR_TOPIC, "uvms.TrackingError", array_schema(
-            {"error": 6 + n, "error_rate": 6 + n, "end_effector_error": None}, "Tracking errors",
-            {"error": "eta error (m, rad) then joint or task errors", "error_rate": "per second",
-             "end_effector_error": "m, |p_e - p_e,ref|"})),
-        "timing": log.channel(TIMING_TOPIC, "uvms.Timing", array_schema(
-            {"controller_us": None, "allocation_us": None}, "Solver timing", {"controller_us": "us",
-                                                                              "allocation_us": "us"})),
-    }
-    return s
-
-
-class _MPCLog:
-    """``/mpc``: one message per OCP solve, written at the first period after it."""
-
-    def __init__(self, log, nv):
-        self.logged = 0  # solves written so far
-        self.channel = log.channel(MPC_TOPIC, "uvms.MPCSolve", array_schema(
-            {"solve_ms": None, "iterations": None, "cost": None, "failed": None, "disturbance": nv, "qp_rows": None},
-            "One MPC update",
-            {"solve_ms": "ms, wall time of the update", "iterations": "SQP (or NLP) iterations",
-             "cost": "1/2 sum of squared residuals at the last linearisation", "failed": "1 if the solve failed "
-             "(the shifted previous solution was applied)", "disturbance": "observer estimate, body wrench at CO "
-             "[N, N m] then joint torques N m", "qp_rows": "state-constraint rows in the last QP"}))
-
-    def write(self, t: float, ctrl: AllocatingController) -> None:
-        st = ctrl.stats
-        if len(st.solve_time_s) > self.logged:
-            self.logged = len(st.solve_time_s)
-            self.channel.write(t, {"solve_ms": st.solve_time_s[-1] * 1e3, "iterations": float(st.iterations[-1]),
-                                   "cost": st.cost[-1], "failed": float(st.failed[-1]),
-                                   "disturbance": ctrl.d_hat, "qp_rows": float(ctrl.qp_rows)})
-
-
 def _log_step(ch, t, state, r, cmd, a, ee_err, ctrl_s, alloc_s):
-    ch["state"].write(t, {"eta": state.eta, "q": state.q, "nu": state.nu, "qdot": state.qdot})
-    ch["reference"].write(t, {"eta": r.eta, "eta_dot": r.eta_dot, "q": r.q, "qdot": r.qdot})
-    ch["effort"].write(t, {"tau_commanded": cmd.tau, "thrust": a.thrust, "joint_torque": a.joint_torque,
-                           "wrench_allocated": a.wrench, "residual": a.residual, "saturated": float(a.saturated)})
-    ch["error"].write(t, {"error": cmd.error, "error_rate": cmd.error_rate, "end_effector_error": ee_err})
-    ch["timing"].write(t, {"controller_us": ctrl_s * 1e6, "allocation_us": alloc_s * 1e6})
+    """One logged period: each message formatted by its layout (the generic encoder writes
+    one holding NaN or an infinity, as ``null``)."""
+    messages = (
+        ("state", {"eta": state.eta, "q": state.q, "nu": state.nu, "qdot": state.qdot}),
+        ("reference", {"eta": r.eta, "eta_dot": r.eta_dot, "q": r.q, "qdot": r.qdot}),
+        ("effort", {"tau_commanded": cmd.tau, "thrust": a.thrust, "joint_torque": a.joint_torque,
+                    "wrench_allocated": a.wrench, "residual": a.residual, "saturated": float(a.saturated)}),
+        ("error", {"error": cmd.error, "error_rate": cmd.error_rate, "end_effector_error": ee_err}),
+        ("timing", {"controller_us": ctrl_s * 1e6, "allocation_us": alloc_s * 1e6}),
+    )
+    for name, message in messages:
+        channel, layout = ch[name]
+        data = layout.encode(layout.values(message))
+        if data is None:
+            channel.write(t, message)
+        else:
+            channel.write_encoded(t, data)

@@ -167,6 +167,7 @@ class Simulator:
         self.lift = lift_coefficients(model, rng, 0.5) if self.vortex else np.zeros(n)
         self._phase0 = rng.uniform(0, 2 * np.pi, n) if self.vortex else np.zeros(n)
         fn = build_step_function(model, self.substeps, self.vortex)
+        self.function = fn  # the symbolic step (the fused loop step of uvms_opt.sim.fused inlines it)
         if compile:
             fns, self.compiled, _ = compile_functions([fn], fn.name())
             fn = fns[fn.name()]
@@ -181,7 +182,7 @@ class Simulator:
         b[7 + n:10 + n] = MAX_SPEED
         b[10 + n:13 + n] = MAX_RATE
         b[13 + n:13 + 2 * n] = MAX_RATE
-        self._bounds = b
+        self.bounds = b  # (nx,) |x| bounds of the divergence check
 
     def reset(self, eta, q, nu=None, qdot=None, t: float = 0.0) -> SimState:
         """Start from pose ``eta`` and joints ``q`` (at rest unless velocities are given)."""
@@ -215,15 +216,33 @@ class Simulator:
         ins[2][:] = self.current(self.t)
         self._step.eval()
         out = self._step.outputs
-        self._x[:] = out[0]
-        self.t += self.dt
-        self._check()
+        self.advance(out[0])
         x, n = self._x.copy(), self.n  # one copy; the state's arrays are views into it
         return SimState(self.t, out[1].copy(), x[7:7 + n], x[7 + n:13 + n], x[13 + n:13 + 2 * n], x[3:7])
 
+    @property
+    def x(self) -> np.ndarray:
+        """The state vector (the module docstring's layout; the simulator's own buffer, updated
+        in place by every step: copy it to keep it)."""
+        return self._x
+
+    def advance(self, x_next, in_range: bool = False) -> None:
+        """Take ``x_next`` (the state one period on, computed elsewhere by this plant's step,
+        e.g. inside the fused loop step) as the state and check it against :attr:`bounds`,
+        unless ``in_range`` says the caller has (``all(|x_next| <= bounds)``, False for NaN).
+
+        Raises
+        ------
+        DivergenceError
+            if the new state left the sane range."""
+        self._x[:] = x_next
+        self.t += self.dt
+        if not in_range:
+            self._check()
+
     def _check(self):
         x, n = self._x, self.n
-        if (np.abs(x) <= self._bounds).all():  # NaN compares False: caught here too
+        if (np.abs(x) <= self.bounds).all():  # NaN compares False: caught here too
             return
         if not np.all(np.isfinite(x)):
             bad = int(np.flatnonzero(~np.isfinite(x))[0])
