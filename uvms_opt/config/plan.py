@@ -26,6 +26,8 @@ PlanSolver = Literal[WarmSolver, "fatrop+ipopt"]  # the last: fatrop to 1e-5, th
 PLAN_SOLVERS: tuple[PlanSolver, ...] = get_args(PlanSolver)
 Transcription = Literal["multiple_shooting", "collocation"]
 TRANSCRIPTIONS: tuple[Transcription, ...] = get_args(Transcription)
+PlanFormulation = Literal["body", "earth_fixed"]  #: the NLP's velocity coordinates: zeta, or xi_dot of Eq. (19)
+FORMULATIONS: tuple[PlanFormulation, ...] = get_args(PlanFormulation)
 CollocationScheme = Literal["radau", "legendre"]
 COLLOCATION_SCHEMES: tuple[CollocationScheme, ...] = get_args(CollocationScheme)
 
@@ -81,6 +83,8 @@ class PlanSettings:
     #: (through CasADi) re-initialises its own, and needs 3 to 7 times more iterations
     warm_solver: WarmSolver = "ipopt"
     transcription: Transcription = "collocation"  #: or "multiple_shooting" (RK4 through forward dynamics)
+    #: "body" (velocities zeta, Eq. (14)) or "earth_fixed" (velocities xi_dot = J zeta, Eq. (19))
+    formulation: PlanFormulation = "body"
     collocation_degree: int = 2  #: collocation points per interval
     collocation_scheme: CollocationScheme = "radau"  #: "radau" (L-stable, order 2d-1) or "legendre" (order 2d)
     integrator_steps: int = 2  #: RK4 steps per interval (multiple shooting)
@@ -154,6 +158,7 @@ def _transcription(t: Table) -> dict[str, Any]:
         "solver": t.choice("solver", PLAN_SOLVERS, _d("solver")),
         "warm_solver": t.choice("warm_solver", WARM_SOLVERS, _d("warm_solver")),
         "transcription": t.choice("transcription", TRANSCRIPTIONS, _d("transcription")),
+        "formulation": t.choice("formulation", FORMULATIONS, _d("formulation")),
         "collocation_degree": t.integer("collocation_degree", _d("collocation_degree"), lo=1, hi=9),
         "collocation_scheme": t.choice("collocation_scheme", COLLOCATION_SCHEMES, _d("collocation_scheme")),
         "integrator_steps": t.integer("integrator_steps", _d("integrator_steps"), lo=1, hi=20),

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from uvms_opt.errors import UVMSError
+from uvms_opt.jobs.bench_plan import fatrop_reference, format_plan_benchmarks, plan_benchmarks  # noqa: F401 (the CLI's names)
 
 
 def per_call_us(fn, calls: int, repeats: int = 7) -> float:
@@ -91,9 +92,12 @@ def format_model_benchmarks(r: dict) -> str:
 def closed_loop_benchmarks(problem, duration: float = 5.0, progress=None) -> dict:
     """One control period at the scenario's rate (reference update, feedback linearisation,
     allocation, RK4 plant step, bookkeeping; no result file) and the closed-loop real-time
-    factor, for the problem's allocation solver and for daqp; medians of 3 runs."""
+    factor, for the problem's allocation solver and for daqp; medians of 3 runs.  Under
+    ``"fbl_period"``: the FBL period fused and unfused, with and without the result file,
+    against ``pin.aba`` timed in the same run (:func:`uvms_opt.jobs.bench_loop.fbl_period_benchmarks`)."""
     from dataclasses import replace
 
+    from uvms_opt.jobs.bench_loop import fbl_period_benchmarks
     from uvms_opt.sim.closed_loop import simulate
 
     say = progress or (lambda s: None)
@@ -110,6 +114,9 @@ def closed_loop_benchmarks(problem, duration: float = 5.0, progress=None) -> dic
             "controller_step_us_median": statistics.median(r["controller_step_us_median"] for r in runs),
             "allocation_step_us_median": statistics.median(r["allocation_step_us_median"] for r in runs),
         }
+    # (a short smoke run, --quick, times each variant once)
+    out["fbl_period"] = fbl_period_benchmarks(problem, duration=duration, runs=5 if duration >= 2 else 1,
+                                              progress=progress)
     return out
 
 
@@ -175,9 +182,12 @@ def allocation_benchmarks(problem, calls: int = 2000) -> dict:
 
 
 def format_closed_loop(r: dict, alloc: dict) -> str:
-    lines = [f"closed loop: {r['control_rate_hz']:.0f} Hz control, {r['duration_s']:g} s runs, medians"]
+    from uvms_opt.jobs.bench_loop import format_fbl_period
+
+    lines = [f"closed loop: {r['control_rate_hz']:.0f} Hz control, {r['duration_s']:g} s runs, medians "
+             "(a fused period's controller time is the whole compiled call: law, allocation and plant step)"]
     for k, v in r.items():
-        if isinstance(v, dict):
+        if isinstance(v, dict) and k != "fbl_period":
             lines.append(f"  {k:<10} allocation: {v['control_period_us']:6.1f} us per control period, "
                          f"real-time factor {v['real_time_factor']:5.1f} "
                          f"(controller {v['controller_step_us_median']:.1f} us, "
@@ -186,6 +196,8 @@ def format_closed_loop(r: dict, alloc: dict) -> str:
     for k, v in alloc.items():
         lines.append(f"  {k:<10} {v['us_median']:6.1f} us median, {v['us_p95']:6.1f} us p95 "
                      f"({100 * v['saturated_fraction']:.0f} % saturated)")
+    if "fbl_period" in r:
+        lines.append(format_fbl_period(r["fbl_period"]))
     return "\n".join(lines)
 
 
@@ -288,123 +300,6 @@ def format_logging_benchmarks(r: dict) -> str:
     lines.append(f"  typed / json: /tf write {x['tf_write_us']:.2f}x, bytes {x['tf_bytes']:.2f}x "
                  f"(in file {x['tf_file_bytes_per_message']:.2f}x), /scene/* {x['scene_bytes']:.2f}x, "
                  f"simulate RTF {x['real_time_factor']:.2f}x (without a file: RTF {r['no_file_real_time_factor']:.1f})")
-    return "\n".join(lines)
-
-
-def plan_benchmarks(problem, knots=(50, 100), solvers=("fatrop", "ipopt", "fatrop+ipopt"), repeats: int = 3,
-                    progress=None) -> dict:
-    """Per solver and number of knots: setup (NLP construction, compiling or loading the
-    per-knot derivatives, the solver's first build), the cold solve (from the Ruckig guess,
-    solver built), the warm re-solve of the same problem (previous primal and dual, small
-    barrier parameter) and the warm re-plan from a start moved by 2 cm and 0.01 rad (the
-    vehicle has drifted).  Medians of ``repeats`` solves each.  Slow: minutes."""
-    from uvms_opt.planning.plan import PlanFailed
-    from uvms_opt.planning.planner import Planner
-
-    say = progress or (lambda s: None)
-    s = problem.plan
-    out = {}
-    for n in knots:
-        for solver in solvers:
-            say(f"plan, {solver}, N = {n}")
-            t0 = time.perf_counter()
-            row = {}
-            try:
-                pl = Planner(problem, solver=solver, knots=n)
-                first = pl.solve()  # builds the solver
-                row["first_solve_s"] = time.perf_counter() - t0
-                pl.solve(warm_start=first)  # builds the warm solver
-                moved = np.r_[s.start_eta, s.start_q, np.zeros(pl.nv)]
-                moved[:3] += [0.02, -0.02, 0.01]
-                moved[5] += 0.01
-                cold = [pl.solve() for _ in range(repeats)]
-                warm = [pl.solve(warm_start=cold[-1]) for _ in range(repeats)]
-                replan = [pl.solve(warm_start=cold[-1], start_state=moved) for _ in range(repeats)]
-
-                def med(plans, key):
-                    return float(np.median([p.stats[key] for p in plans]))
-
-                row.update(cold_s=med(cold, "solve_time_s"), cold_iterations=int(med(cold, "iterations")),
-                           warm_s=med(warm, "solve_time_s"), warm_iterations=int(med(warm, "iterations")),
-                           replan_s=med(replan, "solve_time_s"), replan_iterations=int(med(replan, "iterations")),
-                           objective=cold[-1].stats["objective"], compiled=pl.compiled, converged=True,
-                           warm_solver=warm[-1].stats["solver"])
-                if "phases" in cold[-1].stats:
-                    row["cold_phases"] = cold[-1].stats["phases"]
-                last = pl.solve()  # once more cold, for the share of the function evaluations
-                st = pl.last_stats
-                evals = sum(v for k, v in st.items() if k.startswith("t_wall_nlp"))
-                row["cold_ms_per_iteration"] = 1e3 * last.stats["solve_time_s"] / last.stats["iterations"]
-                row["cold_eval_ms_per_iteration"] = 1e3 * evals / last.stats["iterations"]
-                nw = pl.transcription.nw  # collocation: the states at the collocation points
-                if solver == "fatrop" and nw:
-                    row["fatrop_reference_ms_per_iteration"] = fatrop_reference(pl.nx, pl.nu + nw, nw, n)
-            except PlanFailed as e:
-                row.update(converged=False, status=e.plan.stats["status"], first_solve_s=time.perf_counter() - t0)
-            out[f"{solver}_N{n}"] = row
-    return out
-
-
-def fatrop_reference(nx: int, nw: int, neq: int, knots: int, repeats: int = 3) -> float:
-    """ms per iteration of fatrop itself (function evaluations excluded) on a synthetic OCP
-    with the planner's stage dimensions: ``nx`` states, ``nw`` stage variables (controls and
-    collocation states), ``neq`` stage equalities, box bounds on the controls, ``knots``
-    stages; mildly nonlinear dynamics, quadratic cost.  The reference for the planner's own
-    time per iteration (median of ``repeats`` solves)."""
-    import casadi as ca
-
-    rng = np.random.default_rng(0)
-    A = np.eye(nx) + 0.05 * rng.standard_normal((nx, nx))
-    Bu = 0.1 * rng.standard_normal((nx, nw))
-    C = np.hstack([0.1 * rng.standard_normal((neq, nx)), rng.standard_normal((neq, nw))])
-    opti = ca.Opti()
-    X, J = [opti.variable(nx)], ca.MX(0)
-    for k in range(knots):
-        U = opti.variable(nw)
-        X.append(opti.variable(nx))
-        opti.subject_to(X[k + 1] == A @ X[k] + Bu @ U + 0.01 * ca.sin(X[k]))
-        if k == 0:
-            opti.subject_to(X[0] == np.ones(nx))
-        if neq:
-            opti.subject_to(C @ ca.vertcat(X[k], U) + 0.01 * ca.sumsqr(U) == 0)
-        opti.subject_to(opti.bounded(-5, U, 5))
-        J += ca.sumsqr(U) + ca.sumsqr(X[k])
-    opti.minimize(J)
-    opti.solver("fatrop", {"expand": True, "structure_detection": "auto", "print_time": False,
-                           "fatrop": {"print_level": 0, "tol": 1e-8}})
-    times = []
-    for _ in range(repeats + 1):
-        t0 = time.perf_counter()
-        opti.solve_limited()
-        wall = time.perf_counter() - t0
-        st = opti.stats()
-        evals = sum(v for key, v in st.items() if key.startswith("t_wall_nlp"))
-        times.append(1e3 * (wall - evals) / max(st["iter_count"], 1))
-    return float(np.median(times[1:]))
-
-
-def format_plan_benchmarks(r: dict) -> str:
-    lines = ["planning (default plan), medians: first = setup and first solve; cold = solver built, Ruckig "
-             "guess; warm = same problem from the previous primal and dual; re-plan = warm from a start moved "
-             "2 cm / 0.01 rad"]
-    for k, v in r.items():
-        if v.get("converged"):
-            lines.append(f"  {k:<18} first {v['first_solve_s']:6.1f} s, cold {v['cold_s']:6.3f} s "
-                         f"({v['cold_iterations']} it), "
-                         f"warm ({v['warm_solver']}) {v['warm_s']:6.3f} s ({v['warm_iterations']} it), "
-                         f"re-plan {v['replan_s']:6.3f} s ({v['replan_iterations']} it), "
-                         f"objective {v['objective']:.6g}")
-            if "cold_phases" in v:
-                lines.append(f"  {'':<18} cold phases: " + ", ".join(
-                    f"{p['solver']} {p['iterations']} it {p['solve_time_s']:.3f} s" for p in v["cold_phases"]))
-            else:  # (the evaluation share of a two-phase solve would be its last phase's only)
-                lines.append(f"  {'':<18} cold: {v['cold_ms_per_iteration']:.1f} ms per iteration, of which "
-                             f"{v['cold_eval_ms_per_iteration']:.1f} ms function evaluations"
-                             + (f"; fatrop alone on a synthetic OCP of the same stage size: "
-                                f"{v['fatrop_reference_ms_per_iteration']:.1f} ms per iteration"
-                                if "fatrop_reference_ms_per_iteration" in v else ""))
-        else:
-            lines.append(f"  {k:<18} did not converge ({v['status']}) after {v['first_solve_s']:.1f} s")
     return "\n".join(lines)
 
 

@@ -107,8 +107,8 @@ def state_box(links, settings=None) -> BoxBounds:
     return BoxBounds.from_groups(groups)
 
 
-def ball(p, center, radius: float) -> tuple[Any, float, float]:
-    """``(expr, lower, upper)``: ``|p - center| <= radius`` written smoothly as
+def ball(p, center, radius) -> tuple[Any, Any, float]:
+    """``(expr, lower, upper)``: ``|p - center| <= radius`` (m; a number or an NLP parameter) written smoothly as
     ``(|p - c|^2 - r^2) / (2 r) <= 0``, which is ``|p - c| - r`` to first order at the boundary:
     a violation in metres (the plain squared distance would turn the solver's 1e-8 into 1e-6 m)."""
     return (ca.sumsqr(p - ca.DM(center)) - radius**2) / (2 * radius), -radius / 2, 0.0
@@ -192,10 +192,15 @@ class ConstraintGroups:
 
     def __init__(self, opti: ca.Opti):
         self.opti = opti
-        self.groups: list[tuple[str, ca.MX, np.ndarray, np.ndarray]] = []
+        self.groups: list[tuple[str, ca.MX, Any, Any]] = []
 
     def add(self, name: str, expr, lo, hi):
-        """``lo <= expr <= hi`` (``==`` if equal; bounds scalar or of ``expr``'s size)."""
+        """``lo <= expr <= hi`` (``==`` if equal; bounds scalar or of ``expr``'s size, numbers
+        or expressions of the NLP's parameters)."""
+        if isinstance(lo, ca.MX) or isinstance(hi, ca.MX):  # parametric bounds
+            self.opti.subject_to(self.opti.bounded(lo, expr, hi))
+            self.groups.append((name, expr, lo, hi))
+            return
         size = (expr.numel(),)
         lo = np.broadcast_to(np.asarray(lo, float), size) if np.ndim(lo) == 0 else np.asarray(lo, float)
         hi = np.broadcast_to(np.asarray(hi, float), size) if np.ndim(hi) == 0 else np.asarray(hi, float)
@@ -210,6 +215,10 @@ class ConstraintGroups:
         out = []
         for name, expr, lo, hi in self.groups:
             v = np.array(val(expr)).reshape(-1)
+            if isinstance(lo, ca.MX):
+                lo = np.array(val(lo)).reshape(-1)
+            if isinstance(hi, ca.MX):
+                hi = np.array(val(hi)).reshape(-1)
             out.append((name, float(max(0.0, np.max(lo - v), np.max(v - hi)))))
         out.sort(key=lambda a: -a[1])
         return out

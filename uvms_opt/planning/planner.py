@@ -1,41 +1,43 @@
 """Optimal coordinated trajectories of vehicle and arm: the ``[plan]`` problem as a CasADi NLP.
 
-Transcription.  State ``x = [eta (6, NED m / zyx rad); q (N); zeta = [nu; qdot] (6 + N)]``
-(plus the horizon ``T`` as a constant state when the final time is free, so the problem
-keeps its stage structure), controls ``u = [f (thrusts, N); tau_m (joint torques, N m)]``,
-generalized force ``tau = [B f; tau_m]`` with the thruster configuration matrix ``B``
+Transcription.  State ``x = [eta (6, NED m / zyx rad); q (N); v (6 + N)]`` (plus the horizon
+``T`` as a constant state when the final time is free, so the problem keeps its stage
+structure), controls ``u = [f (thrusts, N); tau_m (joint torques, N m)]``, generalized force
+``tau = [B f; tau_m]`` with the thruster configuration matrix ``B``
 (:class:`uvms_opt.dynamics.actuation.ThrusterActuation`).  The dynamics are those of
-Eq. (14) with the current through the relative velocity: in the earth-fixed coordinates of
-Eq. (19) they read ``M_e xi_ddot + C_e xi_dot + D_e xi_dot + g_e = J^-T tau``, the same
-equations multiplied by ``J^-T``; the NLP integrates them in the coordinates ``(eta, q,
-zeta)``, where they are free of the task singularities of ``J^-1``, and expresses the
-end-effector goal, waypoints and manipulability in the earth frame.  Each interval is
-discretised by :mod:`uvms_opt.planning.transcription`: direct collocation (default: Radau
-IIA of degree 2, or Gauss-Legendre) on the implicit inverse-dynamics form, or multiple
-shooting with ``integrator_steps`` RK4 steps.  Variables are declared stage by stage (x0, u0,
-x1, u1, ..., xN) and every constraint is placed in its own stage, so that fatrop's structure
-detection applies.  The path constraints are :class:`uvms_opt.ocp.constraints.PathConstraints`
-(shared with the MPC); every constraint group is labelled for the violation report.
+Eq. (14) with the current through the relative velocity, written in the coordinates of
+``[plan] formulation`` (:mod:`uvms_opt.planning.formulation`): ``"body"``, ``v = zeta =
+[nu; qdot]`` and the recursive inverse dynamics, or ``"earth_fixed"``, ``v = xi_dot = J zeta``
+and Eq. (19), ``M_e xi_ddot + C_e xi_dot + D_e xi_dot + g_e = J^-T tau``.  Costs and path
+constraints are written on the physical state ``[eta; q; zeta]``; the end-effector goal,
+waypoints and manipulability are in the earth frame.  Each interval is discretised by
+:mod:`uvms_opt.planning.transcription`: direct collocation (default: Radau IIA of degree 2,
+or Gauss-Legendre) on the implicit form, or multiple shooting with ``integrator_steps`` RK4
+steps.  Variables are declared stage by stage (x0, u0, x1, u1, ..., xN) and every
+constraint is placed in its own stage, so that fatrop's structure detection applies.  The
+path constraints are :class:`uvms_opt.ocp.constraints.PathConstraints` (shared with the MPC);
+every constraint group is labelled for the violation report.  The goal's tolerances are NLP
+parameters (:class:`uvms_opt.planning.goal.Goal`).
 
 With collocation the per-knot functions (collocation residual, path constraints, stage
 cost) are compiled to C with their first and second derivatives (``compile = true``, cached)
 and the NLP is not expanded; otherwise CasADi expands it to SX.
 
 Solvers: ``"fatrop+ipopt"`` (default: fatrop, structure-exploiting, to a loose tolerance
-from the cold guess, then ipopt from its primal and dual to ``tolerance``), ``"fatrop"`` or
-``"ipopt"``, built once per :class:`Planner`.  Warm re-solves (from a previous plan's primal
-and dual) run on a copy of the NLP with ``warm_solver``, started near the central path.
-Used by ``uvms-opt plan`` and ``uvms-opt run``.
+from the cold guess, on the goal with its tolerances widened to at least the defaults, then
+ipopt from its primal and dual to ``tolerance`` on the goal asked for), ``"fatrop"`` or
+``"ipopt"``, built once per :class:`Planner`.  The cold guess is
+:mod:`uvms_opt.planning.guess`'s (a straight line bent around keep-out zones).  Warm
+re-solves (from a previous plan's primal and dual) run on a copy of the NLP with
+``warm_solver``, started near the central path.  Used by ``uvms-opt plan`` and ``uvms-opt run``.
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import replace
 
 import casadi as ca
 import numpy as np
-from ruckig import InputParameter, Ruckig, Trajectory
 
 from uvms_opt import signals
 from uvms_opt.config.plan import PLAN_SOLVERS
@@ -45,6 +47,9 @@ from uvms_opt.dynamics.backend import NUMPY
 from uvms_opt.dynamics.codegen import compile_functions, with_derivatives
 from uvms_opt.errors import ProblemError
 from uvms_opt.ocp.constraints import ConstraintGroups, PathConstraints, ball
+from uvms_opt.planning.formulation import make_formulation
+from uvms_opt.planning.goal import Goal
+from uvms_opt.planning.guess import detour, straight_line
 from uvms_opt.planning.plan import IncompatibleWarmStart, Plan, PlanFailed
 from uvms_opt.planning.transcription import make_transcription
 
@@ -128,26 +133,29 @@ class Planner:
         self.lb_u, self.ub_u = self.actuation.lb_u, self.actuation.ub_u
         self.last_stats: dict = {}
         self.opti_warm: ca.Opti | None = None
+        self._clearance_fn: ca.Function | None = None
         self._build_functions()
         self._build_nlp()
 
     # ------------------------------------------------------------------ stage functions
     def _build_functions(self):
         m, s, n = self.model, self.s, self.n
-        x = ca.SX.sym("x", self.nphys)
+        x = ca.SX.sym("x", self.nphys)  # in the formulation's coordinates
         u = ca.SX.sym("u", self.nu)
         h = ca.SX.sym("h")
-        self.transcription = make_transcription(s, m, self.actuation)
+        self.formulation = make_formulation(s.formulation, m, s.current)
+        self.transcription = make_transcription(s, self.formulation, self.actuation)
+        xb = self.formulation.body_state(x)  # [eta; q; zeta]: costs and path constraints
         pe, Re = m.end_effector_pose(x[6:6 + n], x[0:6])
         self.ee = ca.Function("ee", [x], [pe, ca.vec(Re)], ["x"], ["position", "rotation"])
         self.path = PathConstraints(self.problem, m, s)
         # every knot's path constraints as one SX function (one call per knot in the NLP)
-        rows = self.path(x)
+        rows = self.path(xb)
         self._path_fn = ca.Function("path_constraints", [x], [ca.vertcat(*[ca.vec(e) for _, e, _, _ in rows])
                                                               if rows else ca.SX(0, 1)], ["x"], ["g"])
         self._path_rows = [(label, e.numel(), lo, hi) for label, e, lo, hi in rows]
         self.weights = s.weights or {k: (1.0 if k == s.objective else 0.0) for k in ("effort", "energy", "time")}
-        self.L = self._stage_cost(x, u, h)
+        self.L = self._stage_cost(x, xb, u, h)
         # the initial guess's inverse dynamics at every knot in one call (the numpy model takes
         # 4 ms a knot)
         zd = ca.SX.sym("zd", self.nv)
@@ -158,17 +166,17 @@ class Planner:
         if s.compile:
             self._compile_stage_functions()
 
-    def _stage_cost(self, x, u, h) -> ca.Function:
-        """``h`` times the weighted stage cost: effort (squares of the controls over their
-        scale), energy (smooth ``|power|`` of thrusters and joints) and a small velocity
-        regularisation."""
+    def _stage_cost(self, x, xb, u, h) -> ca.Function:
+        """``h`` times the weighted stage cost on the NLP state ``x`` (its physical state
+        ``xb = [eta; q; zeta]``): effort (squares of the controls over their scale), energy
+        (smooth ``|power|`` of thrusters and joints) and a small regularisation of ``zeta``."""
         n, nt, w = self.n, self.n_thr, self.weights
         effort = ca.sumsqr(u / ca.DM(self.actuation.u_scale))
-        speed = ca.DM(self.B).T @ x[6 + n:12 + n]  # each thruster's speed along its axis, m/s
+        speed = ca.DM(self.B).T @ xb[6 + n:12 + n]  # each thruster's speed along its axis, m/s
         eps = POWER_EPS
         power = ca.sum1(ca.sqrt((u[:nt] * speed) ** 2 + eps**2) - eps) \
-            + ca.sum1(ca.sqrt((u[nt:] * x[12 + n:]) ** 2 + eps**2) - eps)
-        reg = VELOCITY_REGULARISATION * ca.sumsqr(x[6 + n:])
+            + ca.sum1(ca.sqrt((u[nt:] * xb[12 + n:]) ** 2 + eps**2) - eps)
+        reg = VELOCITY_REGULARISATION * ca.sumsqr(xb[6 + n:])
         return ca.Function("stage_cost", [x, u, h], [h * (w["effort"] * effort + w["energy"] * power + reg)],
                            ["x", "u", "h"], ["cost"])
 
@@ -211,6 +219,7 @@ class Planner:
         self.X, self.U = X, U
         self.x0 = opti.parameter(self.nphys)
         self.constraints = ConstraintGroups(opti)  # for the violation report
+        self.goal = Goal(opti, s, self.ee, self.n)
         wp_knots = self.waypoint_knots()
         J = 0
         for k in range(N):
@@ -283,22 +292,9 @@ class Planner:
 
     # ------------------------------------------------------------------ constraints
     def terminal_constraints(self, xN):
-        """``[(name, expr, lower, upper)]`` of the goal on the final physical state."""
-        s, n = self.s, self.n
-        out = []
-        if s.goal_eta is not None:
-            out.append(("goal vehicle pose", xN[0:6] - ca.DM(s.goal_eta), -s.goal_eta_tolerance,
-                        s.goal_eta_tolerance))
-        pe, Re = self.ee(xN)
-        if s.goal_end_effector is not None:
-            out.append(("goal end-effector position", *ball(pe, s.goal_end_effector, s.goal_end_effector_tolerance)))
-        if s.goal_rpy is not None:
-            Rg = ca.DM(sp.rpy_matrix(NUMPY, *s.goal_rpy))
-            cos_err = (ca.trace(Rg.T @ ca.reshape(Re, 3, 3)) - 1) / 2
-            out.append(("goal end-effector orientation", cos_err, math.cos(s.goal_rpy_tolerance), 1.0))
-        if s.rest_at_goal:
-            out.append(("rest at the goal", xN[6 + n:], 0.0, 0.0))
-        return out
+        """``[(name, expr, lower, upper)]`` of the goal on the final NLP state
+        (:meth:`uvms_opt.planning.goal.Goal.constraints`)."""
+        return self.goal.constraints(xN)
 
     def waypoint_constraint(self, x, w):
         """``(name, expr, lower, upper)`` of an end-effector waypoint ``w`` at state ``x``."""
@@ -320,40 +316,39 @@ class Planner:
     # ------------------------------------------------------------------ initial guess
     def initial_guess(self):
         """(X (N+1, nx), U (N, nu)): a Ruckig time-parametrised straight line in eta and q from
-        the start to the goal (``goal.eta``, ``goal.q_guess``), with the generalized forces of
-        inverse dynamics along it allocated by least squares and clipped to the bounds."""
+        the start to the goal (``goal.eta``, ``goal.q_guess``), bent around the keep-out zones
+        it crosses (:mod:`uvms_opt.planning.guess`), with the generalized forces of inverse
+        dynamics along it allocated by least squares and clipped to the bounds.  Physical
+        states ``[eta; q; zeta]``."""
         s, n, N = self.s, self.n, self.s.knots
-        start = np.r_[s.start_eta, s.start_q]
-        goal = np.r_[s.goal_eta if s.goal_eta is not None else s.start_eta,
-                     s.q_guess if s.q_guess is not None else s.start_q]
-        lim = self.problem.reference
-        dof = 6 + n
-        otg = Ruckig(dof)
-        inp = InputParameter(dof)
-        inp.current_position, inp.target_position = list(start), list(goal)
-        inp.current_velocity = inp.current_acceleration = [0.0] * dof
-        inp.target_velocity = inp.target_acceleration = [0.0] * dof
-        inp.max_velocity, inp.max_acceleration, inp.max_jerk = (list(lim.max_velocity), list(lim.max_acceleration),
-                                                                list(lim.max_jerk))
-        traj = Trajectory(dof)
-        otg.calculate(inp, traj)
-        dur = traj.duration
-        T = min(max(dur, s.min_horizon), s.max_horizon) if s.free_time else s.horizon
-        scale = dur / T if dur > 0 else 1.0
+        T, P, V = straight_line(s, self.problem.reference, n)
+        if s.keep_out or s.keep_out_box:
+            P, V = detour(P, V, self._clearance, s.depth)
         X = np.zeros((N + 1, self.nx))
         for k in range(N + 1):
-            t = k * T / N
-            p, v, _ = traj.at_time(min(t * scale, dur)) if dur > 0 else (goal, np.zeros(dof), None)
-            p, v = np.asarray(p), np.asarray(v) * scale
-            eta = p[:6]
-            X[k, :self.nphys] = np.r_[eta, p[6:], sp.nu_from_eta_dot(NUMPY, eta, v[:6]), v[6:]]
-            if s.free_time:
-                X[k, -1] = T
+            eta = P[k, :6]
+            X[k, :self.nphys] = np.r_[eta, P[k, 6:], sp.nu_from_eta_dot(NUMPY, eta, V[k, :6]), V[k, 6:]]
+        if s.free_time:
+            X[:, -1] = T
         h = T / N
         Z = X[:, 6 + n:self.nphys]
         tau = np.array(self._guess_rnea(X[:N, :self.nphys].T, ((Z[1:] - Z[:-1]) / h).T)).T
         U = np.clip(np.hstack([tau[:, :6] @ self.actuation.B_pinv.T, tau[:, 6:]]), self.lb_u, self.ub_u)
         return X, U
+
+    def _clearance(self, P: np.ndarray) -> np.ndarray:
+        """(K,) the smallest keep-out measure (>= 1 outside every zone: distance over the sum of
+        radii for spheres, :meth:`~uvms_opt.ocp.constraints.PathConstraints.box_measure` for
+        boxes) of the configurations ``P`` (K, 6 + N)."""
+        if self._clearance_fn is None:
+            s, path = self.s, self.path
+            x = ca.SX.sym("x", self.nphys)
+            rows = [ca.sqrt(ca.sum1((path.points(x) - ca.DM(ko.center)) ** 2)).T
+                    / ca.DM(ko.radius + path.point_radii) for ko in s.keep_out]
+            rows += [path.box_measure(x, bx) for bx in s.keep_out_box]
+            self._clearance_fn = ca.Function("clearance", [x], [ca.mmin(ca.vertcat(*rows))])
+        states = np.hstack([P, np.zeros((len(P), self.nv))])
+        return np.array(self._clearance_fn.map(len(P))(states.T)).reshape(-1)
 
     # ------------------------------------------------------------------ solve
     def check_warm_start(self, plan: Plan) -> None:
@@ -389,7 +384,8 @@ class Planner:
         elif s.solver == HYBRID:
             # fatrop (structure-exploiting) takes the cold start to a loose tolerance; the warm
             # solver (ipopt) starts from its primal and dual and converges to `tolerance`
-            val1, st1, wall1 = self._run(self.opti, x0, None, progress)
+            # (tolerances tighter than the defaults: the fatrop phase on the goal loosened to them)
+            val1, st1, wall1 = self._run(self.opti, x0, None, progress, loose=True)
             init = (np.array(val1(self.opti.x)).reshape(-1), np.array(val1(self.opti.lam_g)).reshape(-1))
             opti, solver = self._warm_opti(), s.solver
             val, st, wall2 = self._run(opti, x0, init, progress)
@@ -418,17 +414,21 @@ class Planner:
             self.opti_warm.solver(self.s.warm_solver, self._solver_options(self.s.warm_solver, warm=True))
         return self.opti_warm
 
-    def _run(self, opti, x0, init, progress):
+    def _run(self, opti, x0, init, progress, loose: bool = False):
         """One solver run from the guess (``init`` None: the Ruckig guess) or from ``init =
-        (primal, dual)``: ``(value function, stats, wall time)``; sets :attr:`last_stats`."""
-        N = self.s.knots
-        opti.set_value(self.x0, x0)
+        (primal, dual)``, with the goal's tolerances (``loose``: widened, see
+        :class:`~uvms_opt.planning.goal.Goal`): ``(value function, stats, wall time)``; sets
+        :attr:`last_stats`."""
+        N, f = self.s.knots, self.formulation
+        opti.set_value(self.x0, f.to_nlp(x0))  # the parameter is in the NLP's coordinates
+        self.goal.set_tolerances(opti, loose)
         if init is not None:
             opti.set_initial(opti.x, init[0])
             if init[1] is not None:
                 opti.set_initial(opti.lam_g, init[1])
         else:
             Xg, Ug = self.initial_guess()
+            Xg[:, :self.nphys] = f.to_nlp(Xg[:, :self.nphys])
             for k in range(N + 1):
                 opti.set_initial(self.X[k], Xg[k])
             for k in range(N):
@@ -467,8 +467,10 @@ class Planner:
 
     def _extract(self, val, st, wall, solver, opti) -> Plan:
         s, n, N, nphys = self.s, self.n, self.s.knots, self.nphys
-        Xv = np.array([np.array(val(x)).reshape(-1) for x in self.X])
-        UWv = [np.array(val(u)).reshape(-1) for u in self.U]
+        # (one evaluation each: a call of `val` costs about as much for one variable as for all)
+        Xv = np.array(val(ca.horzcat(*self.X))).reshape(self.nx, N + 1, order="F").T  # the NLP's coordinates
+        Xb = self.formulation.to_physical(Xv[:, :nphys])  # [eta; q; zeta]
+        UWv = list(np.array(val(ca.horzcat(*self.U))).reshape(self.U[0].numel(), N, order="F").T)
         Uv = np.array([uw[:self.nu] for uw in UWv])
         T = Xv[0, -1] if s.free_time else s.horizon
         t = np.linspace(0.0, T, N + 1)
@@ -489,5 +491,5 @@ class Planner:
         tau = np.hstack([Uv[:, :self.n_thr] @ self.B.T, Uv[:, self.n_thr:]])
         primal = np.array(val(opti.x)).reshape(-1)
         dual = np.array(val(opti.lam_g)).reshape(-1)
-        return Plan(t, Xv[:, :6], Xv[:, 6:6 + n], Xv[:, 6 + n:nphys], ee, Uv[:, :self.n_thr],
+        return Plan(t, Xb[:, :6], Xb[:, 6:6 + n], Xb[:, 6 + n:], ee, Uv[:, :self.n_thr],
                     Uv[:, self.n_thr:], tau, stats, primal, dual)

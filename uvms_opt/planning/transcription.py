@@ -1,10 +1,12 @@
 """How the planner's NLP discretises the dynamics on each interval: :class:`Collocation`
-(implicit inverse-dynamics form, the default) or :class:`MultipleShooting` (RK4 through the
-forward dynamics), on the shared base :class:`Transcription`.
+(implicit form, the default) or :class:`MultipleShooting` (RK4 through the forward
+dynamics), on the shared base :class:`Transcription`, of the dynamics in the coordinates of a
+:class:`~uvms_opt.planning.formulation.Formulation`.
 
-On the physical state ``x = [eta (6, NED m / zyx rad); q (N); zeta = [nu; qdot] (6 + N)]``
-and the controls ``u = [f (N); tau_m (N m)]`` held over an interval of ``h`` s, each interval
-carries ``nw`` further stage variables ``w`` (after ``u``), its next state is
+On the NLP state ``x = [eta (6, NED m / zyx rad); q (N); v (6 + N)]`` (``v = zeta = [nu;
+qdot]`` in the body formulation, ``xi_dot = J zeta`` in the earth-fixed one) and the
+controls ``u = [f (N); tau_m (N m)]`` held over an interval of ``h`` s, each interval carries
+``nw`` further stage variables ``w`` (after ``u``), its next state is
 :meth:`~Transcription.end_state` and :meth:`~Transcription.interior` constrains it inside.
 """
 from __future__ import annotations
@@ -12,10 +14,10 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from uvms_opt.dynamics import spatial as sp
 from uvms_opt.dynamics.actuation import ThrusterActuation
 from uvms_opt.dynamics.backend import CASADI
 from uvms_opt.dynamics.integrators import rk4
+from uvms_opt.planning.formulation import Formulation
 
 __all__ = ["Transcription", "Collocation", "MultipleShooting", "make_transcription"]
 
@@ -53,8 +55,9 @@ class Transcription:
 
 
 class MultipleShooting(Transcription):
-    """``steps`` RK4 steps per interval through the forward dynamics (Eq. (14) solved for
-    ``zeta_dot``, the kinematics ``eta_dot = J_R nu``, ``q_dot = qdot``).
+    """``steps`` RK4 steps per interval through the forward dynamics (the formulation's
+    :meth:`~uvms_opt.planning.formulation.Formulation.position_rate` and
+    :meth:`~uvms_opt.planning.formulation.Formulation.acceleration`).
 
     Attributes
     ----------
@@ -64,15 +67,13 @@ class MultipleShooting(Transcription):
 
     name = "multiple_shooting"
 
-    def __init__(self, model, actuation: ThrusterActuation, current, steps: int):
-        n = model.n_joints
-        x = ca.SX.sym("x", 6 + n + model.nv)
+    def __init__(self, formulation: Formulation, actuation: ThrusterActuation, steps: int):
+        model = formulation.model
+        x = ca.SX.sym("x", 6 + model.n_joints + model.nv)
         u = ca.SX.sym("u", actuation.n_controls)
         h = ca.SX.sym("h")
-        eta, q, zeta = x[0:6], x[6:6 + n], x[6 + n:]
         tau = actuation.generalized_force(CASADI, u)
-        x_dot = ca.vertcat(sp.eta_dot(CASADI, eta, zeta[0:6]), zeta[6:],
-                           model.forward_dynamics(q, eta, zeta, tau, ca.DM(current)))
+        x_dot = ca.vertcat(formulation.position_rate(x), formulation.acceleration(x, tau))
         self.ode = ca.Function("ode", [x, u], [x_dot], ["x", "u"], ["x_dot"])
         self.step = ca.Function("F", [x, u, h], [rk4(self.ode, x, u, h, steps)], ["x", "u", "h"], ["x_next"])
 
@@ -91,12 +92,13 @@ class MultipleShooting(Transcription):
 
 class Collocation(Transcription):
     """Collocation (Radau IIA or Gauss-Legendre) of degree ``d`` on each interval with the
-    dynamics in implicit form: kinematics ``eta_dot = J_R nu``, ``q_dot = qdot`` and the
-    recursive inverse dynamics ``RNEA(q, eta, zeta, zeta_dot) = [B f; tau_m]`` at each
-    collocation point (the exact Hessian of the RNEA residual is about 100 times smaller than
-    that of an RK4 step through forward dynamics).  Order 2d - 1 (Radau) or 2d (Legendre); the
-    control is held over the interval.  The stage variables are the states at the ``d``
-    collocation points.
+    dynamics in implicit form at each collocation point: the kinematics (the formulation's
+    :meth:`~uvms_opt.planning.formulation.Formulation.position_rate`) and its
+    :meth:`~uvms_opt.planning.formulation.Formulation.residual` (body: the recursive inverse
+    dynamics ``RNEA(q, eta, zeta, zeta_dot) = [B f; tau_m]``; earth-fixed: Eq. (19)); the
+    exact Hessian of the RNEA residual is about 100 times smaller than that of an RK4 step
+    through forward dynamics.  Order 2d - 1 (Radau) or 2d (Legendre); the control is held
+    over the interval.  The stage variables are the states at the ``d`` collocation points.
 
     Attributes
     ----------
@@ -107,7 +109,8 @@ class Collocation(Transcription):
 
     name = "collocation"
 
-    def __init__(self, model, actuation: ThrusterActuation, current, degree: int, scheme: str):
+    def __init__(self, formulation: Formulation, actuation: ThrusterActuation, degree: int, scheme: str):
+        model = formulation.model
         n, d = model.n_joints, degree
         nphys = 6 + n + model.nv
         tau_root = np.r_[0.0, ca.collocation_points(d, scheme)]
@@ -127,17 +130,13 @@ class Collocation(Transcription):
         u = ca.SX.sym("u", actuation.n_controls)
         h = ca.SX.sym("h")
         w = ca.SX.sym("w", d * nphys)
-        Vc = ca.DM(current)
         pts = [x] + [w[j * nphys:(j + 1) * nphys] for j in range(d)]
         tau = actuation.generalized_force(CASADI, u)
         res = []
         for j in range(1, d + 1):
             xp = sum(C[r, j] * pts[r] for r in range(d + 1))  # h x_dot at point j
-            xj = pts[j]
-            eta, q, zeta = xj[0:6], xj[6:6 + n], xj[6 + n:]
-            kin = ca.vertcat(sp.eta_dot(CASADI, eta, zeta[0:6]), zeta[6:])
-            res.append(h * kin - xp[0:6 + n])
-            res.append(model.inverse_dynamics(q, eta, zeta, xp[6 + n:] / h, Vc) - tau)
+            res.append(h * formulation.position_rate(pts[j]) - xp[0:6 + n])
+            res.append(formulation.residual(pts[j], xp[6 + n:] / h, tau))
         x_end = sum(D[r] * pts[r] for r in range(d + 1))
         self.end = ca.Function("collocation_end", [x, w], [x_end], ["x", "w"], ["x_end"])
         self.residual = ca.Function("collocation_residual", [x, w, u, h], [ca.vertcat(*res)], ["x", "w", "u", "h"],
@@ -167,11 +166,10 @@ class Collocation(Transcription):
         self.residual = loaded[self.residual.name()]
 
 
-def make_transcription(settings, model, actuation: ThrusterActuation) -> Transcription:
+def make_transcription(settings, formulation: Formulation, actuation: ThrusterActuation) -> Transcription:
     """The transcription the plan settings (:class:`~uvms_opt.config.plan.PlanSettings`) ask
     for (``transcription``, ``collocation_degree``, ``collocation_scheme``,
-    ``integrator_steps``), with their ``current`` (NED m/s)."""
+    ``integrator_steps``) of the dynamics in ``formulation``'s coordinates."""
     if settings.transcription == "collocation":
-        return Collocation(model, actuation, settings.current, settings.collocation_degree,
-                           settings.collocation_scheme)
-    return MultipleShooting(model, actuation, settings.current, settings.integrator_steps)
+        return Collocation(formulation, actuation, settings.collocation_degree, settings.collocation_scheme)
+    return MultipleShooting(formulation, actuation, settings.integrator_steps)

@@ -1,0 +1,91 @@
+"""Robust convergence of the planner from its default guess (issue 16, item 3): tight goal
+tolerances (a homotopy on the tolerance), a keep-out box across the whole straight path (a
+guess bent around it), free final time."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import uvms_opt
+from uvms_opt.config.plan import KeepOutBox
+from uvms_opt.planning.guess import CLEARANCE_MARGIN
+from uvms_opt.planning.planner import Planner
+
+#: a box on the straight path of the default plan, from 0.7 m to 1.3 m of its 2 m
+BOX = KeepOutBox(np.array([1.0, 0.0, 0.3]), np.array([0.3, 0.3, 0.3]))
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return uvms_opt.load_problem()
+
+
+def _box_distance(eta, box):
+    return np.linalg.norm(np.maximum(np.abs(eta[:, :3] - box.center) - box.half_size, 0.0), axis=1)
+
+
+def test_guess_goes_around_a_box_across_the_straight_path(problem):
+    """The straight line runs through the box; the guess bends around it (every knot clear
+    with the margin), starts and ends where the line does, and is unchanged without a box."""
+    s = replace(problem.plan, keep_out_box=(BOX,), compile=False)
+    pl = Planner(problem, settings=s)
+    line, _ = Planner(problem, settings=replace(s, keep_out_box=())).initial_guess()
+    X, U = pl.initial_guess()
+    assert _box_distance(line, BOX).min() == 0.0  # the line crosses the box
+    assert pl._clearance(X[:, :6 + pl.n]).min() >= CLEARANCE_MARGIN
+    assert _box_distance(X, BOX).min() >= s.vehicle_radius
+    assert np.allclose(X[0], line[0]) and np.allclose(X[-1], line[-1], atol=1e-12)
+    assert np.all(U >= pl.lb_u) and np.all(U <= pl.ub_u)
+
+
+@pytest.mark.slow  # two cold solves of the default plan (50 knots)
+def test_tight_goal_tolerances_cost_at_most_half_again_the_iterations(problem):
+    """Goal tolerances of 1e-5 (vehicle pose, m and rad; end effector, m): the fatrop phase
+    solves the goal loosened to the defaults, ipopt finishes on the tight goal from there, in
+    at most 1.5 times the iterations of the default plan, the tight goal met."""
+    s = problem.plan
+    default = Planner(problem).solve()
+    tight_s = replace(s, goal_eta_tolerance=np.full(6, 1e-5), goal_end_effector_tolerance=1e-5)
+    pl = Planner(problem, settings=tight_s)
+    assert pl.goal.loosened and not Planner(problem, settings=replace(s, compile=False)).goal.loosened
+    tight = pl.solve()
+    assert tight.converged and tight.stats["max_constraint_violation"] < 1e-8
+    assert tight.stats["iterations"] <= 1.5 * default.stats["iterations"], (tight.stats["iterations"],
+                                                                           default.stats["iterations"])
+    assert np.abs(tight.eta[-1] - s.goal_eta).max() <= 1e-5 + 1e-8
+    assert np.linalg.norm(tight.end_effector[-1] - s.goal_end_effector) <= 1e-5 + 1e-8
+    # the tighter goal costs a little more effort than the default one
+    assert default.stats["objective"] < tight.stats["objective"] < 1.1 * default.stats["objective"]
+
+
+@pytest.mark.slow  # a cold solve (50 knots)
+def test_a_box_across_the_whole_straight_path_converges_from_the_default_guess(problem):
+    """From the straight-line guess ipopt took 351 iterations after fatrop failed; from the
+    guess bent around the box both phases converge, in under 100 iterations."""
+    p = replace(problem, plan=replace(problem.plan, keep_out_box=(BOX,)))
+    plan = Planner(p).solve()
+    assert plan.converged and plan.stats["max_constraint_violation"] < 1e-6
+    assert all(ph["converged"] for ph in plan.stats["phases"])
+    assert plan.stats["iterations"] < 100, plan.stats["iterations"]
+    assert _box_distance(plan.eta, BOX).min() >= p.plan.vehicle_radius - 1e-6
+
+
+@pytest.mark.slow  # a cold solve (50 knots)
+def test_free_final_time_converges_from_the_default_guess(problem):
+    s = replace(problem.plan, free_time=True, min_horizon=1.0, max_horizon=20.0,
+                weights={"effort": 1.0, "energy": 0.0, "time": 0.05})
+    plan = Planner(problem, settings=s).solve()
+    assert plan.converged and plan.stats["iterations"] < 60, plan.stats["iterations"]
+    assert 1.0 < plan.horizon < problem.plan.horizon
+
+
+def test_guess_goes_around_a_sphere_on_the_straight_path(problem):
+    from uvms_opt.config.plan import KeepOut
+
+    ko = KeepOut(np.array([1.0, 0.0, 0.3]), 0.3)
+    pl = Planner(problem, settings=replace(problem.plan, keep_out=(ko,), compile=False))
+    X, _ = pl.initial_guess()
+    assert pl._clearance(X[:, :6 + pl.n]).min() >= CLEARANCE_MARGIN
+    assert np.linalg.norm(X[:, :3] - ko.center, axis=1).min() >= ko.radius + pl.s.vehicle_radius
