@@ -5,8 +5,10 @@ Both write one text file (``--out``), checked and locked before any work, as the
 commands do (:mod:`uvms_opt.cli.robot`).  ``identify`` writes each changed ``[vehicle]`` key on
 its own line with a comment naming, per value, the estimate, its standard error and the source
 runs (or that the value was kept, and why); the rest of the file is kept word for word
-(:func:`uvms_opt.jobs.overrides.with_settings`).  Thruster gains have no field in the problem
-format: they are printed, not written.
+(:func:`uvms_opt.jobs.overrides.with_settings`; a link's ``drag_coefficient`` and its joint's
+``damping`` and ``armature`` by :func:`uvms_opt.identify.parameters.set_link_value`).  Thruster
+gains have no field in the problem format: they are printed, not written.  Runs are simulation
+run files, or with ``--mapping`` ROS 2 bags (:mod:`uvms_opt.identify.bag`).
 """
 from __future__ import annotations
 
@@ -32,7 +34,7 @@ def _comment(ident, key: str, names: list[str], runs: str) -> str:
 
 def identified_text(ident, problem) -> str:
     """The text of ``problem``'s file with the identified values of ``ident`` written in."""
-    from uvms_opt.identify.parameters import file_changes, file_value
+    from uvms_opt.identify.parameters import file_changes, file_value, set_link_value
     from uvms_opt.jobs.overrides import with_settings
 
     runs = ", ".join(Path(s).name for s in ident.sources)
@@ -40,27 +42,53 @@ def identified_text(ident, problem) -> str:
     for key, names in file_changes(problem, [e.parameter for e in ident.estimates]).items():
         if not any(ident.value(n).identified for n in names):
             continue
-        out = with_settings(out, {key: file_value(ident.problem, key)}, _comment(ident, key, names, runs))
+        why = _comment(ident, key, names, runs)
+        if key.startswith("manipulator.links["):  # an array of tables: written by identify's own editor
+            out = set_link_value(out, key, file_value(ident.problem, key), why)
+        else:
+            out = with_settings(out, {key: file_value(ident.problem, key)}, why)
     return out.text
 
 
 def cmd_identify(args) -> int:
     from uvms_opt.config.problem import load_problem, resolve_problem_path
+    from uvms_opt.errors import UVMSError
     from uvms_opt.identify import data, estimate, parameters
+    from uvms_opt.replay.mapping import load_bag_mapping
 
-    with _claim_text_output(args, [resolve_problem_path(args.problem), *args.runs]):
+    inputs = [resolve_problem_path(args.problem), *args.runs]
+    if args.result:
+        import os
+
+        from uvms_opt.results.outputs import OutputError, check_output_file
+
+        if os.path.realpath(args.result) == os.path.realpath(args.out):
+            raise OutputError(args.result, "is also --out: choose another name", "--result")
+        check_output_file(args.result, kind="text", inputs=inputs, force=args.force, what="--result")
+    with _claim_text_output(args, inputs):
         problem = load_problem(args.problem)
         params = parameters.select(problem, args.params)
         gains = any(p.group == "thruster_gain" for p in params)
+        mapping = None if args.mapping is None else load_bag_mapping(args.mapping)
         say = status_line(not args.json)
         runs = []
         for path in args.runs:
+            if mapping is None and Path(path).is_dir():
+                raise UVMSError(f"{path}: a folder (a ROS 2 bag?): name its topics with --mapping MAP.toml "
+                                "(e.g. --mapping uvms_opt_ros2 for a bag of 'uvms-opt export --ros2')")
             say(f"reading {path}")
-            runs.append(data.load_run(path, problem, thrust=gains))
+            logs, f = data.load_run(path, problem, thrust=gains, mapping=mapping)
+            tq = data.load_joint_torque(path, problem, logs, mapping) if parameters.needs_joint_rows(params) else None
+            runs.append((logs, f, tq))
         say("identifying")
         ident = estimate.identify_runs(problem, params, runs, copies=args.copies)
         say("done")
-        _write_text(args.out, identified_text(ident, problem))
+        text = identified_text(ident, problem)
+        _write_text(args.out, text)
+        if args.result:
+            from uvms_opt.identify.report import write_result
+
+            write_result(args.result, ident, problem, text, args.mapping)
     summary = ident.summary()
     summary["out"] = args.out
     if args.json:
@@ -91,16 +119,24 @@ def cmd_excite(args) -> int:
 
 def add_identify_parser(sub) -> None:
     """Register ``identify`` and ``excite`` on the sub-parsers ``sub`` of ``uvms-opt``."""
-    i = sub.add_parser("identify", help="estimate the vehicle's added mass, damping, restoring terms (and thruster "
-                                        "gains) from logged runs; write them into a new problem file")
+    i = sub.add_parser("identify", help="estimate the vehicle's added mass, damping, restoring terms, the links' drag "
+                                        "coefficients, the joints' friction and armature (and thruster gains) from "
+                                        "logged runs; write them into a new problem file")
     i.add_argument("problem", help="problem file or shipped problem name (the logged robot, the prior values)")
-    i.add_argument("runs", nargs="+", metavar="RUN.mcap", help="simulation runs (uvms-opt simulate --out)")
+    i.add_argument("runs", nargs="+", metavar="RUN", help="simulation runs (uvms-opt simulate --out), or with "
+                   "--mapping ROS 2 bags (rosbag2 folders or their .mcap)")
+    i.add_argument("--mapping", metavar="MAP.toml", help="read every RUN as a ROS 2 bag whose pose, body-velocity, "
+                   "joint-state and thrust topics this mapping names (a file, or uvms_opt_ros2: the topics of "
+                   "'uvms-opt export --ros2'); see uvms_opt/replay/mapping.py")
     i.add_argument("--params", default="vehicle", metavar="LIST",
                    help="comma-separated parameters or groups: vehicle (default), added_mass, linear_damping, "
-                        "quadratic_damping, restoring, thruster_gain, or names like added_mass.surge")
+                        "quadratic_damping, restoring, thruster_gain, arm (link_drag, joint_damping, armature: from "
+                        "the logged joint torques), or names like added_mass.surge, link_drag.<link>")
     i.add_argument("--copies", type=int, default=2, help="noisier copies of the runs for the noise correction "
                    "(0: none; default 2)")
     i.add_argument("--out", required=True, metavar="NEW.toml", help="the problem file to write (a new file)")
+    i.add_argument("--result", metavar="IDENT.json", help="also write the identification result (for 'uvms-opt "
+                   "report IDENT.json [HELD.mcap ...]': fit and held-out prediction against the file's model)")
     i.add_argument("--force", action="store_true", help="--out: replace an existing file (never an input)")
     i.add_argument("--json", action="store_true", help="print the result as JSON")
     i.set_defaults(func=cmd_identify)

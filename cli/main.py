@@ -236,11 +236,15 @@ def _plan(args, problem) -> int:
 
 
 def cmd_report(args) -> int:
+    from uvms_opt.identify.report import is_result, report_identification
     from uvms_opt.results.outputs import REPORT_MARKER
     from uvms_opt.results.report import report
 
     with claim_output(args, "report", folder=True, marker=REPORT_MARKER):
-        written = report(args.files, args.out, force=args.force)
+        if args.files and is_result(args.files[0]):  # an identification result, then its held-out runs
+            written = report_identification(args.files[0], args.files[1:], args.out, force=args.force)
+        else:
+            written = report(args.files, args.out, force=args.force)
     for path in written:
         print(path)
     return 0
@@ -338,7 +342,8 @@ def _compare(args, problem) -> int:
 
 def _add_report_and_run(sub) -> None:
     r = sub.add_parser("report", help="PNG figures and summary.md of result files (runs, plans), overlaid")
-    r.add_argument("files", nargs="+", help="MCAP result files (runs or plans)")
+    r.add_argument("files", nargs="+", help="MCAP result files (runs or plans); or an identification result "
+                   "(uvms-opt identify --result IDENT.json) followed by held-out runs")
     r.add_argument("--out", default="report", help="report folder: new (its parent must exist), empty or a previous "
                    "report's; only the report's own files are replaced, nothing else (default: report)")
     add_force(r, "write into a folder holding other files (still nothing is deleted)")

@@ -1,7 +1,7 @@
 """Simulated identification data: a plant whose vehicle differs from the problem file's
 (added mass +30 %, linear and quadratic damping -25 %, the CG 1 cm forward, 5 mm to port and
-5 mm down), closed-loop runs of it at a 200 Hz control rate logged at 100 Hz, and sensor noise
-added to the read logs."""
+5 mm down, the upper arm's cross-flow C_D 1.5 instead of Table 1's 1.0), closed-loop runs of
+it at a 200 Hz control rate logged at 100 Hz, and sensor noise added to the read logs."""
 from __future__ import annotations
 
 import dataclasses as dc
@@ -10,6 +10,7 @@ import numpy as np
 
 import uvms_opt
 from uvms_opt.config.problem import parse_problem_text
+from uvms_opt.identify import parameters
 from uvms_opt.identify.excite import excitation_text
 from uvms_opt.jobs.overrides import with_settings
 from uvms_opt.sim.closed_loop import simulate
@@ -20,6 +21,8 @@ RUN_SETTINGS = {"scenario.control_rate": 200.0, "scenario.log_rate": 100.0, "sce
                 "scenario.sigma_c": [0.0] * 6, "scenario.current": [0.0, 0.0, 0.0]}
 ADDED_MASS, DAMPING = 1.3, 0.75
 CG = [0.01, -0.005, 0.005]  #: m, body FRD
+#: the link whose cross-flow drag coefficient the plant changes, and its C_D (the file's: Table 1, 1.0)
+LINK, LINK_CD = "upper_arm", 1.5
 #: sensor noise (1 sigma, white, per sample): position m, angles rad, nu (m/s, rad/s), q rad, qdot rad/s
 NOISE = {"position": 0.0025, "angle": 0.001, "linear": 0.005, "angular": 0.0025, "q": 5e-4, "qdot": 0.0025}
 
@@ -33,13 +36,14 @@ def nominal(duration: float | None = None):
 
 
 def plant(problem):
-    """``problem`` with the plant's vehicle (see the module docstring)."""
+    """``problem`` with the plant's vehicle and upper-arm drag (see the module docstring)."""
     v = problem.vehicle
-    return with_settings(problem, {
+    p = with_settings(problem, {
         "vehicle.added_mass": [float(x) for x in ADDED_MASS * np.diag(v.added_mass)],
         "vehicle.linear_damping": [float(x) for x in DAMPING * np.diag(v.linear_damping)],
         "vehicle.quadratic_damping": [float(x) for x in DAMPING * v.quadratic_damping],
         "vehicle.center_of_gravity": CG}, "identification test plant")
+    return parameters.problem_with(p, parameters.select(p, f"link_drag.{LINK}"), [LINK_CD])
 
 
 def excitation(problem):

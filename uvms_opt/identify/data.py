@@ -4,25 +4,33 @@ A run (:class:`~uvms_opt.replay.runs.RunLogs`, read by :func:`load_run`) logs, e
 period ``T``, the state (``eta`` NED m and zyx Euler rad, ``q``, ``nu`` body FRD m/s and rad/s,
 ``qdot``) and the wrench the thrusters delivered (body FRD at CO, N and N m), which the plant
 then held for one control period ``dt``.  :func:`run_samples` turns them into the inputs of
-the regressor (:mod:`uvms_opt.identify.regressor`) on the log's own uniform grid:
+the regressor (:mod:`uvms_opt.identify.regressor`) on a uniform grid, every ``r``-th logged
+sample (:data:`RAW_PER_WINDOW` = 24 grid samples per smoothing window: 50 Hz from a 100 Hz log
+for 0.6 s; the smoothed signals hold nothing above ~2 Hz, and the model is evaluated at every
+grid time, so a finer grid costs evaluations, not accuracy):
 
-* ``nu`` and ``qdot`` smoothed by the Savitzky-Golay filter of :mod:`uvms_opt.replay.smoothing`
-  (window :data:`SMOOTHING` 0.6 s, order 3, at the log rate; -3 dB near 1.7 Hz): ``zeta = [nu;
-  qdot]``, and ``zeta_dot`` the central difference of the smoothed ``zeta``: the derivative of
-  the same smoothing (to O(dt^2)), so that the linear terms of ``tau = Y theta`` see one filter
-  on both sides (the filter's own derivative, ``deriv=1``, is another filter: with it a 1 s
-  window put 12 % into the surge damping on noise-free data, the central difference 0.07 %);
-  ``q`` and ``eta`` smoothed the same way (the Euler angles unwrapped first, so a heading
-  through +-pi stays smooth).  0.6 s: with velocity noise of 5 mm/s, 2.5 mrad/s a 0.3 s window
-  leaves a few per cent of noise bias in the added mass, a 1 s one distorts the damping;
+* ``nu`` and ``qdot`` smoothed by a Savitzky-Golay filter (window :data:`SMOOTHING` 0.6 s,
+  order 3, on the grid; -3 dB near 1.7 Hz): ``zeta = [nu; qdot]``, and ``zeta_dot`` the 5-point
+  central difference of the smoothed ``zeta``: the derivative of the same smoothing (to
+  O(dt^4)), so that the acceleration terms of ``tau = Y theta`` see the filter the wrench sees
+  (the filter's own derivative, ``deriv=1``, is another filter: with it a 1 s window put 12 %
+  into the surge damping on noise-free data; the 3-point difference at 50 Hz ~1 % into the added
+  masses of 1.2 rad/s roll and pitch moves);  ``q`` and ``eta`` smoothed the same way (the Euler
+  angles unwrapped first, so a heading through +-pi stays smooth).  0.6 s: with velocity noise
+  of 5 mm/s, 2.5 mrad/s a 0.3 s window leaves a few per cent of noise bias in the added mass,
+  a 1 s one distorts the damping;
+* the states as logged at every grid time (``raw_*``): the regressor evaluates the terms
+  without acceleration (damping, Coriolis, restoring) there and filters the result, so that
+  they pass the filter as the wrench does (a filtered ``|nu| nu`` is not ``|filtered nu|
+  filtered nu``: evaluating at smoothed states put 12 % into the pitch linear damping of fast
+  pitch moves on noise-free data);
 * the wrench: the held samples placed at the middle of their hold (``t_k + dt / 2``) and
   interpolated at the grid times (so a sample time sees the average of the holds around it),
   then smoothed by the same filter, so that both sides of ``tau = Y theta`` pass through the
   same low-pass;
 * the first and last half window are dropped (the filter's end fits are the least accurate),
   and only every ``window / PER_WINDOW``-th sample is kept (:data:`PER_WINDOW` = 8 per window,
-  12 Hz for 0.6 s: the smoothed signals hold nothing above ~2 Hz, neighbouring samples would
-  add rows, not information).
+  ~13 Hz for 0.6 s: neighbouring samples would add rows, not information).
 
 A run shorter than :data:`MIN_WINDOWS` smoothing windows (after the ends are dropped) is
 refused in one line; so are runs of another robot, without the ``/effort`` topic, or without
@@ -37,6 +45,7 @@ import numpy as np
 from scipy.signal import savgol_coeffs, savgol_filter
 
 from uvms_opt.errors import UVMSError
+from uvms_opt.identify.bag import read_bag_joint_torque, read_bag_logs
 from uvms_opt.replay.logs import LogError
 from uvms_opt.replay.runs import RunLogs, read_run_logs
 from uvms_opt.replay.smoothing import Smoothing, resample
@@ -49,6 +58,9 @@ SMOOTHING = Smoothing(window=0.6, order=3)
 MIN_WINDOWS = 10
 #: samples kept per smoothing window (the smoothed signals pass nothing above ~2 Hz)
 PER_WINDOW = 8
+#: grid samples per smoothing window (the log is read at every r-th sample: its signals pass nothing
+#: above ~2 Hz after the smoothing, 40 Hz is plenty and halves the model evaluations at 100 Hz)
+RAW_PER_WINDOW = 24
 #: samples of the short Savitzky-Golay fit (order 3) whose residual measures the sensor noise
 NOISE_WINDOW = 11
 
@@ -72,11 +84,21 @@ class Samples:
         scenario's constant disturbance), filtered like the states.
     thrust : (n, m) or None
         The thrusters' forces (N), filtered likewise, when read.
+    joint_torque : (n, N) or None
+        The joint torques (N m or N), filtered likewise, when read (arm parameters).
     current : (3,)
         NED water velocity, m/s (constant over the run).
     lag : int
         Samples (as kept) over which the smoothing correlates errors (one window), for the
         standard errors.
+    raw_q, raw_eta, raw_zeta : (n_grid, N), (n_grid, 6), (n_grid, 6 + N)
+        The states as logged (angles unwrapped) at every grid time, for the terms of the
+        inverse dynamics without acceleration, filtered after they are evaluated (see
+        :mod:`uvms_opt.identify.regressor`).
+    window, order : int
+        The Savitzky-Golay filter on the grid (samples, polynomial order).
+    keep : slice
+        The kept samples among the grid's.
     """
 
     source: str
@@ -87,8 +109,15 @@ class Samples:
     zeta_dot: np.ndarray
     wrench: np.ndarray
     thrust: np.ndarray | None
+    joint_torque: np.ndarray | None
     current: np.ndarray
     lag: int
+    raw_q: np.ndarray
+    raw_eta: np.ndarray
+    raw_zeta: np.ndarray
+    window: int
+    order: int
+    keep: slice
 
     def __len__(self) -> int:
         return len(self.t)
@@ -114,8 +143,34 @@ def read_thrust(path, logs: RunLogs) -> np.ndarray:
     return f[:len(logs.joints.t)]
 
 
-def load_run(path, problem, thrust: bool = False) -> tuple[RunLogs, np.ndarray | None]:
-    """Read a simulation run for identification with ``problem`` (joint count checked).
+def load_joint_torque(path, problem, logs: RunLogs, mapping=None) -> np.ndarray:
+    """The joint torques (n, N; N m or N) applied at the samples of ``logs``: the ``/effort``
+    ``joint_torque`` field of a run file, or with ``mapping`` the bag's ``JointState`` efforts
+    (:func:`uvms_opt.identify.bag.read_bag_joint_torque`), for the joint rows of arm parameters.
+
+    Raises
+    ------
+    UVMSError
+        Missing, not numbers, another joint count (one line).
+    """
+    if mapping is not None:
+        return read_bag_joint_torque(path, problem, mapping, logs.joints.t)
+    _, ef = read_run(path).sampled_together([STATE_TOPIC, EFFORT_TOPIC])
+    try:
+        tq = np.asarray(ef["joint_torque"], float)
+    except (KeyError, ValueError, TypeError):
+        raise LogError(str(path), f"{EFFORT_TOPIC}.joint_torque", "missing or not numbers (needed for arm "
+                                                                  "parameters)") from None
+    if tq.ndim != 2 or tq.shape[1] != problem.n_joints or len(tq) < len(logs.joints.t) or \
+            not np.all(np.isfinite(tq)):
+        raise LogError(str(path), f"{EFFORT_TOPIC}.joint_torque", f"shape {tq.shape} or values unusable")
+    return tq[:len(logs.joints.t)]
+
+
+def load_run(path, problem, thrust: bool = False, mapping=None) -> tuple[RunLogs, np.ndarray | None]:
+    """Read a simulation run, or with ``mapping`` (a :class:`~uvms_opt.replay.mapping.BagMapping`)
+    a ROS 2 bag (:func:`uvms_opt.identify.bag.read_bag_logs`), for identification with
+    ``problem`` (joint count checked).
 
     Returns
     -------
@@ -129,6 +184,9 @@ def load_run(path, problem, thrust: bool = False) -> tuple[RunLogs, np.ndarray |
         One line: not a simulation run, another robot's run, ``/effort`` missing, too short
         (see :func:`~uvms_opt.replay.runs.read_run_logs` and :func:`run_samples`).
     """
+    if mapping is not None:
+        logs, forces = read_bag_logs(path, problem, mapping)
+        return logs, forces if thrust else None
     logs = read_run_logs(path, problem, SMOOTHING)
     f = read_thrust(path, logs) if thrust else None
     if f is not None and f.shape[1] != len(problem.thrusters):
@@ -157,11 +215,21 @@ def with_more_noise(logs: RunLogs, rng: np.random.Generator) -> RunLogs:
     return dataclasses.replace(logs, nu=more(logs.nu), qdot=more(logs.qdot))
 
 
-def _smooth(y: np.ndarray, n: int, order: int, dt: float) -> np.ndarray:
+def _derivative(y: np.ndarray, dt: float) -> np.ndarray:
+    """The time derivative (n, k) of the samples ``y`` (n, k) every ``dt`` s: the 5-point central
+    difference, O(dt^4) (the 3-point one is O(dt^2): at 50 Hz it put ~1 % into the added masses of
+    1.2 rad/s roll and pitch moves); the 3-point one within two samples of the ends."""
+    d = np.gradient(y, dt, axis=0)
+    d[2:-2] = (y[:-4] - 8 * y[1:-3] + 8 * y[3:-1] - y[4:]) / (12 * dt)
+    return d
+
+
+def _smooth(y: np.ndarray, n: int, order: int) -> np.ndarray:
     return savgol_filter(y, n, order, axis=0, mode="interp")
 
 
-def run_samples(logs: RunLogs, thrust: np.ndarray | None = None, smoothing: Smoothing = SMOOTHING) -> Samples:
+def run_samples(logs: RunLogs, thrust: np.ndarray | None = None, smoothing: Smoothing = SMOOTHING,
+                joint_torque: np.ndarray | None = None) -> Samples:
     """The samples of one run (see the module docstring).
 
     Parameters
@@ -172,41 +240,48 @@ def run_samples(logs: RunLogs, thrust: np.ndarray | None = None, smoothing: Smoo
         Per-thruster forces at the samples (N).
     smoothing : Smoothing
         Window (s) and order; the rate is the log rate.
+    joint_torque : (n, N), optional
+        The joint torques applied from each sample on (N m or N), held like the wrench.
 
     Raises
     ------
     UVMSError
         The run spans fewer than :data:`MIN_WINDOWS` windows after the ends are dropped.
     """
-    t = logs.joints.t
-    if len(t) < 2 * NOISE_WINDOW:
-        raise UVMSError(f"{logs.file}: {len(t)} samples, too short to identify from")
-    dt = logs.log_period
-    n = Smoothing(smoothing.window, smoothing.order, 1.0 / dt).window_samples()
+    t_log = logs.joints.t
+    if len(t_log) < 2 * NOISE_WINDOW:
+        raise UVMSError(f"{logs.file}: {len(t_log)} samples, too short to identify from")
+    n_log = Smoothing(smoothing.window, smoothing.order, 1.0 / logs.log_period).window_samples()
+    r = max(1, n_log // RAW_PER_WINDOW)  # the grid: every r-th logged sample
+    t, dt = t_log[::r], r * logs.log_period
+    n = max(smoothing.order + 2 + (smoothing.order + 1) % 2, (n_log // r) | 1)
     half = n // 2
     if len(t) - 2 * half < MIN_WINDOWS * n:
-        raise UVMSError(f"{logs.file}: {len(t)} samples over {t[-1] - t[0]:.3g} s, too short to identify from "
-                        f"(at least {MIN_WINDOWS} smoothing windows of {smoothing.window:g} s after the "
+        raise UVMSError(f"{logs.file}: {len(t_log)} samples over {t_log[-1] - t_log[0]:.3g} s, too short to identify "
+                        f"from (at least {MIN_WINDOWS} smoothing windows of {smoothing.window:g} s after the "
                         f"{smoothing.window / 2:g} s at each end, {(MIN_WINDOWS + 1) * smoothing.window:g} s)")
     o = smoothing.order
     eta = logs.pose.eta.copy()
     eta[:, 3:6] = np.unwrap(eta[:, 3:6], axis=0)
-    vel = np.column_stack([logs.nu, logs.qdot])
-    mid = t + logs.control_period / 2  # a held wrench's sample at the middle of its hold
+    eta = eta[::r]
+    q = logs.joints.q[::r]
+    vel = np.column_stack([logs.nu, logs.qdot])[::r]
+    mid = t_log + logs.control_period / 2  # a held wrench's sample at the middle of its hold
     grid = np.clip(t, mid[0], mid[-1])
     wrench = resample(mid, logs.wrench, grid)
-    f = None if thrust is None else _smooth(resample(mid, thrust, grid), n, o, dt)
-    stride = max(1, n // PER_WINDOW)
+    f = None if thrust is None else _smooth(resample(mid, thrust, grid), n, o)
+    tq = None if joint_torque is None else _smooth(resample(mid, joint_torque, grid), n, o)
+    stride = max(1, round(n / PER_WINDOW))
     keep = slice(half, len(t) - half, stride)
 
     def cut(a):
         return None if a is None else a[keep]
 
-    zeta = _smooth(vel, n, o, dt)
-    return Samples(logs.file, t[keep], cut(_smooth(logs.joints.q, n, o, dt)), cut(_smooth(eta, n, o, dt)),
-                   cut(zeta), cut(np.gradient(zeta, dt, axis=0)), cut(_smooth(wrench, n, o, dt)),
-                   cut(f), np.asarray(logs.current, float), -(-n // stride))
+    zeta = _smooth(vel, n, o)
+    return Samples(logs.file, t[keep], cut(_smooth(q, n, o)), cut(_smooth(eta, n, o)), cut(zeta),
+                   cut(_derivative(zeta, dt)), cut(_smooth(wrench, n, o)), cut(f), cut(tq),
+                   np.asarray(logs.current, float), -(-n // stride), q, eta, vel, n, o, keep)
 
 
-__all__ = ["MIN_WINDOWS", "NOISE_WINDOW", "PER_WINDOW", "SMOOTHING", "Samples", "load_run", "noise_level",
-           "read_thrust", "run_samples", "with_more_noise"]
+__all__ = ["MIN_WINDOWS", "NOISE_WINDOW", "PER_WINDOW", "RAW_PER_WINDOW", "SMOOTHING", "Samples", "load_joint_torque",
+           "load_run", "noise_level", "read_thrust", "run_samples", "with_more_noise"]

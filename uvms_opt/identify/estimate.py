@@ -9,6 +9,8 @@ chosen parameters:
   moments count alike;
 * **constraints**: added mass and damping >= 0, thruster gains >= :data:`~uvms_opt.identify.parameters.MIN_GAIN`
   (``scipy.optimize.lsq_linear``, bounded trust-region reflective, on the column-normalised system);
+  with off-diagonal added masses M_A >= 0 (positive semi-definite): an indefinite estimate is
+  solved again with ``lambda_min(M_A) >= 0`` (:func:`_psd`, SLSQP on the normal equations);
 * **standard errors**: the residuals of neighbouring samples are correlated (both sides pass
   through the same smoothing window), so ``sigma^2 (A^T A)^-1`` would understate them; the
   covariance is the sandwich ``(A^T A)^-1 S (A^T A)^-1`` with ``S`` the Newey-West (Bartlett)
@@ -20,7 +22,11 @@ chosen parameters:
   below :data:`RANK_TOL` times the largest: the parameter with the largest weight in the weakest
   direction goes), or when its standard error exceeds :data:`REL_SE_MAX` of its scale
   ``max(|value in the problem|, floor)`` (:func:`~uvms_opt.identify.parameters.floors`): the data
-  cannot place it within +-10 % (95 %).  The worst is fixed at the problem's value and the
+  cannot place it within +-10 % (95 %) **and** its interval holds the problem's value (or its
+  standard error exceeds :data:`WEAK_SE_MAX`, or it sits on its bound).  A parameter whose data
+  reject the problem's value is kept, however wide its interval: fixed at a wrong value it
+  would pull the parameters correlated with it off (the pitch quadratic damping fixed 33 % high
+  put the pitch linear damping 6 % off).  The worst is fixed at the problem's value and the
   others refitted, until all left pass.  Unidentified parameters are named with the reason and
   keep the problem's values; they are never returned as estimates;
 * **noise in the regressor**: the accelerations are derivatives of noisy velocities, so the
@@ -41,18 +47,19 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import lsq_linear
+from scipy.optimize import lsq_linear, minimize
 
 from uvms_opt.config.problem import Problem
 from uvms_opt.errors import UVMSError
 from uvms_opt.identify.data import SMOOTHING, Samples, run_samples, with_more_noise
-from uvms_opt.identify.parameters import Parameter, floors, values, vehicle_with
+from uvms_opt.identify.parameters import COUPLING, Parameter, floors, problem_with, values
 from uvms_opt.identify.regressor import LinearSystem, Regressor
-from uvms_opt.replay.runs import RunLogs
 from uvms_opt.replay.smoothing import Smoothing
 
 #: the largest standard error of an identified parameter, as a fraction of its scale
 REL_SE_MAX = 0.05
+#: the largest standard error (fraction of the scale) of a parameter kept because the data reject the file's value
+WEAK_SE_MAX = 0.2
 #: the smallest singular value of the column-normalised regressor, relative to the largest
 RANK_TOL = 1e-8
 #: at most this many linearisations (restoring moments)
@@ -129,14 +136,14 @@ class Identification:
                 "rms_residual_identified": [float(x) for x in self.rms_identified]}
 
 
-def _row_rms(r: np.ndarray) -> np.ndarray:
-    """RMS (6,) of the residual ``r`` (6 n) per DOF."""
-    return np.sqrt(np.mean(r.reshape(-1, 6) ** 2, axis=0))
+def _row_rms(r: np.ndarray, rows: int = 6) -> np.ndarray:
+    """RMS (rows,) of the residual ``r`` (rows n) per DOF."""
+    return np.sqrt(np.mean(r.reshape(-1, rows) ** 2, axis=0))
 
 
-def _hac(A: np.ndarray, e: np.ndarray, runs: np.ndarray, lag: int) -> np.ndarray:
+def _hac(A: np.ndarray, e: np.ndarray, runs: np.ndarray, lag: int, rows: int = 6) -> np.ndarray:
     """The Newey-West long-run covariance (p, p) of the per-sample scores of ``A`` (6 n, p) and ``e``."""
-    G = (A * e[:, None]).reshape(-1, 6, A.shape[1]).sum(axis=1)
+    G = (A * e[:, None]).reshape(-1, rows, A.shape[1]).sum(axis=1)
     S = np.zeros((A.shape[1], A.shape[1]))
     for k in np.unique(runs):
         g = G[runs == k]
@@ -167,7 +174,7 @@ class _Fit:
 def _fit(sysm: LinearSystem, free: np.ndarray, theta_fixed: np.ndarray, lower: np.ndarray,
          sigma: np.ndarray, lag: int) -> _Fit:
     """Weighted bounded least squares of the free parameters (the others at ``theta_fixed``)."""
-    w = np.tile(1.0 / sigma, len(sysm.b) // 6)
+    w = np.tile(1.0 / sigma, len(sysm.b) // sysm.rows)
     A = sysm.A[:, free] * w[:, None]
     b = (sysm.b - sysm.A[:, ~free] @ theta_fixed[~free]) * w
     s = np.linalg.norm(A, axis=0)
@@ -180,7 +187,7 @@ def _fit(sysm: LinearSystem, free: np.ndarray, theta_fixed: np.ndarray, lower: n
     e = b - A @ x
     bread = np.linalg.pinv(As.T @ As)  # p x p
     p = int(free.sum())
-    cov = bread @ _hac(As, e, sysm.sample_run, lag) @ bread * (len(b) / max(len(b) - p, 1))
+    cov = bread @ _hac(As, e, sysm.sample_run, lag, sysm.rows) @ bread * (len(b) / max(len(b) - p, 1))
     se = np.full(len(theta), np.nan)
     se[free] = np.sqrt(np.maximum(np.diag(cov), 0.0)) / s
     sv = _singular(As)[0]
@@ -189,7 +196,7 @@ def _fit(sysm: LinearSystem, free: np.ndarray, theta_fixed: np.ndarray, lower: n
 
 def _weakest(sysm: LinearSystem, free: np.ndarray, sigma: np.ndarray) -> int | None:
     """The free parameter to drop for rank deficiency (index into all), or None."""
-    w = np.tile(1.0 / sigma, len(sysm.b) // 6)
+    w = np.tile(1.0 / sigma, len(sysm.b) // sysm.rows)
     A = sysm.A[:, free] * w[:, None]
     s = np.linalg.norm(A, axis=0)
     idx = np.flatnonzero(free)
@@ -214,7 +221,15 @@ def _select(sysm, free, reasons, theta_nom, lower, scale, sigma, lag, rel_se_max
             free[k] = False
             continue
         fit = _fit(sysm, free, theta_nom, lower, sigma, lag)
-        rel = np.where(free, fit.se / scale, -np.inf)
+        # a parameter whose data reject the file's value stays free however wide its interval: fixed
+        # at a wrong value it would pull the parameters correlated with it off (the 0.35 rad pitch
+        # moves of the first excitation: the pitch quadratic damping fixed 33 % high put the
+        # linear one 6 % off; an unexcited parameter is kept from this by its s.e. relative to
+        # linear moves); beyond WEAK_SE_MAX of its scale it goes regardless (an unexcited DOF)
+        rel = fit.se / scale
+        at_bound = fit.theta <= lower + 1e-9 * scale  # an interval that ignores the bound rejects nothing
+        consistent = (np.abs(fit.theta - theta_nom) <= Z95 * fit.se) | (rel > WEAK_SE_MAX) | at_bound
+        rel = np.where(free & consistent, rel, -np.inf)
         k = int(np.argmax(rel))
         if not rel[k] > rel_se_max:
             return fit
@@ -232,6 +247,68 @@ def _extrapolated(fit, problem, params, noisier, theta_lin, free, theta_nom, low
     theta[free] = np.maximum(2 * fit.theta[free] - thetas.mean(axis=0)[free], lower[free])
     spread = thetas.var(axis=0, ddof=1) / len(thetas) if len(thetas) > 1 else np.zeros(len(theta))
     return _Fit(theta, np.sqrt(fit.se ** 2 + spread), fit.weights, fit.condition)
+
+
+def _added_mass(problem, params, theta) -> tuple[np.ndarray, list[tuple[int, int, int]]]:
+    """The 6x6 M_A of ``problem`` with the added-mass parameters of ``params`` at ``theta``, and
+    ``(parameter index, i, j)`` of each of them."""
+    M = np.array(problem.vehicle.added_mass, float)
+    where = []
+    for k, p in enumerate(params):
+        if p.group == "added_mass":
+            where.append((k, p.index, p.index))
+        elif p.group == COUPLING:
+            where.append((k, p.index // 6, p.index % 6))
+    for k, i, j in where:
+        M[i, j] = M[j, i] = theta[k]
+    return M, where
+
+
+def _psd(problem, params, sysm: LinearSystem, fit: _Fit, free: np.ndarray, lower: np.ndarray) -> _Fit:
+    """``fit`` with M_A kept positive semi-definite: when the estimate's smallest eigenvalue is
+    negative, the weighted least squares again (same weights) with ``lambda_min(M_A) >= 0`` and the
+    bounds (SLSQP on the column-normalised normal equations, from the estimate projected onto
+    the cone); the standard errors are the unconstrained ones."""
+    M, where = _added_mass(problem, params, fit.theta)
+    if not any(params[k].group == COUPLING and free[k] for k, _, _ in where):
+        return fit
+    if np.linalg.eigvalsh(M)[0] >= -1e-12 * np.abs(M).max():
+        return fit
+    w = fit.weights  # the rows' weights of the fit
+    A = sysm.A[:, free] * w[:, None]
+    b = (sysm.b - sysm.A[:, ~free] @ fit.theta[~free]) * w
+    sc = np.linalg.norm(A, axis=0)
+    As = A / sc
+    H, g = As.T @ As, As.T @ b
+    idx = np.flatnonzero(free)
+
+    def theta_of(z):
+        th = fit.theta.copy()
+        th[idx] = z / sc
+        return th
+
+    def lam(z):
+        ev, V = np.linalg.eigh(_added_mass(problem, params, theta_of(z))[0])
+        return ev[0], V[:, 0]
+
+    def lam_grad(z):
+        _, v = lam(z)
+        grad = np.zeros(len(params))
+        for k, i, j in where:
+            grad[k] = v[i] * v[j] * (1.0 if i == j else 2.0)
+        return grad[idx] / sc
+
+    ev, V = np.linalg.eigh(M)
+    Mp = (V * np.maximum(ev, 0.0)) @ V.T
+    x0 = fit.theta.copy()
+    for k, i, j in where:
+        x0[k] = Mp[i, j]
+    z0 = np.maximum(x0[idx], lower[idx]) * sc
+    bounds = [(lo * c if np.isfinite(lo) else None, None) for lo, c in zip(lower[idx], sc)]
+    res = minimize(lambda z: z @ H @ z - 2 * g @ z, z0, jac=lambda z: 2 * (H @ z - g), method="SLSQP",
+                   bounds=bounds, constraints=[{"type": "ineq", "fun": lambda z: lam(z)[0], "jac": lam_grad}],
+                   options={"maxiter": 200, "ftol": 1e-14})
+    return _Fit(theta_of(res.x), fit.se, fit.weights, fit.condition)
 
 
 def identify(problem, params: Sequence[Parameter], samples: Sequence[Samples], *,
@@ -275,9 +352,10 @@ def identify(problem, params: Sequence[Parameter], samples: Sequence[Samples], *
     for _ in range(MAX_PASSES):
         sysm = regressor.system(theta_lin)
         r0 = sysm.b - sysm.A @ theta_nom
-        sigma = np.maximum(_row_rms(r0), 1e-9 * (1.0 + _row_rms(sysm.b)))
+        R = sysm.rows
+        sigma = np.maximum(_row_rms(r0, R), 1e-9 * (1.0 + _row_rms(sysm.b, R)))
         first = _select(sysm, free.copy(), list(reasons), theta_nom, lower, scale, sigma, lag, rel_se_max, names)
-        sigma = np.maximum(_row_rms(sysm.b - sysm.A @ first.theta), 1e-12 * (1.0 + _row_rms(sysm.b)))
+        sigma = np.maximum(_row_rms(sysm.b - sysm.A @ first.theta, R), 1e-12 * (1.0 + _row_rms(sysm.b, R)))
         fit = _select(sysm, free, reasons, theta_nom, lower, scale, sigma, lag, rel_se_max, names)
         step = np.max(np.abs(fit.theta - theta_lin) / scale)
         theta_lin = fit.theta
@@ -285,16 +363,18 @@ def identify(problem, params: Sequence[Parameter], samples: Sequence[Samples], *
             break
     if len(noisier) and free.any():
         fit = _extrapolated(fit, problem, params, noisier, theta_lin, free, theta_nom, lower, sigma, lag)
-    identified = vehicle_with(problem, [p for p in params if p.group != "thruster_gain"],
+    fit = _psd(problem, params, sysm, fit, free, lower)
+    identified = problem_with(problem, [p for p in params if p.group != "thruster_gain"],
                               np.array([t for p, t in zip(params, fit.theta) if p.group != "thruster_gain"]))
     est = tuple(Estimate(p, float(theta_nom[i]), float(fit.theta[i]) if free[i] else float(theta_nom[i]),
                          float(fit.se[i]) if free[i] else float("nan"), bool(free[i]), reasons[i])
                 for i, p in enumerate(params))
     return Identification(est, identified, tuple(s.source for s in samples), sum(len(s) for s in samples),
-                          _row_rms(sysm.b - sysm.A @ theta_nom), _row_rms(sysm.b - sysm.A @ fit.theta), fit.condition)
+                          _row_rms(sysm.b - sysm.A @ theta_nom, sysm.rows),
+                          _row_rms(sysm.b - sysm.A @ fit.theta, sysm.rows), fit.condition)
 
 
-def identify_runs(problem, params: Sequence[Parameter], runs: Sequence[tuple[RunLogs, np.ndarray | None]], *,
+def identify_runs(problem, params: Sequence[Parameter], runs: Sequence[tuple], *,
                   smoothing: Smoothing = SMOOTHING, copies: int = 2, seed: int = 0,
                   rel_se_max: float = REL_SE_MAX) -> Identification:
     """:func:`identify` from runs read by :func:`uvms_opt.identify.data.load_run`: each run's
@@ -305,16 +385,21 @@ def identify_runs(problem, params: Sequence[Parameter], runs: Sequence[tuple[Run
     ----------
     problem : Problem
     params : sequence of Parameter
-    runs : sequence of (RunLogs, thrust or None)
+    runs : sequence of (RunLogs, thrust or None) or (RunLogs, thrust or None, joint torque)
+        The joint torques (:func:`uvms_opt.identify.data.load_joint_torque`) when arm
+        parameters are estimated.
     smoothing : Smoothing
         Window (s) and order of the differentiator.
     copies, seed : int
     rel_se_max : float
     """
-    samples = [run_samples(logs, f, smoothing) for logs, f in runs]
+    full = [(r[0], r[1], r[2] if len(r) > 2 else None) for r in runs]
+    samples = [run_samples(logs, f, smoothing, tq) for logs, f, tq in full]
     rng = np.random.default_rng(seed)
-    noisier = [[run_samples(with_more_noise(logs, rng), f, smoothing) for logs, f in runs] for _ in range(copies)]
+    noisier = [[run_samples(with_more_noise(logs, rng), f, smoothing, tq) for logs, f, tq in full]
+               for _ in range(copies)]
     return identify(problem, params, samples, rel_se_max=rel_se_max, noisier=noisier)
 
 
-__all__ = ["Estimate", "Identification", "MAX_PASSES", "RANK_TOL", "REL_SE_MAX", "Z95", "identify", "identify_runs"]
+__all__ = ["Estimate", "Identification", "MAX_PASSES", "RANK_TOL", "REL_SE_MAX", "WEAK_SE_MAX", "Z95", "identify",
+           "identify_runs"]

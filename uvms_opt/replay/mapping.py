@@ -28,6 +28,9 @@ A mapping has three tables (the shipped ``mappings/hinsdale.toml`` is a commente
     The Savitzky-Golay differentiator of the joint angles: ``window`` (s), ``order``, ``rate``
     (Hz of the uniform grid the log is resampled on); see :mod:`uvms_opt.replay.smoothing`.
 
+A ROS 2 bag's mapping (:class:`BagMapping`, :func:`load_bag_mapping`, for ``uvms-opt identify
+--mapping``) names the bag's topics instead: ``[topics]`` pose, velocity, joint_states, thrust.
+
 Every defect is a one-line :class:`~uvms_opt.errors.ProblemError` naming the file and the field.
 """
 from __future__ import annotations
@@ -219,6 +222,12 @@ def resolve_mapping_path(path: str | Path | None) -> Path:
 def load_mapping(path: str | Path | None = None) -> LogMapping:
     """Load and validate a mapping file (a path, or the name of a shipped mapping; default
     :data:`DEFAULT_MAPPING`).  Raises :class:`~uvms_opt.errors.ProblemError`."""
+    data, p = _read_mapping(path)
+    return parse_mapping(data, str(p))
+
+
+def _read_mapping(path: str | Path | None) -> tuple[dict, Path]:
+    """The parsed TOML of a mapping file (a path or a shipped name) and its path."""
     p = resolve_mapping_path(path)
     try:
         if not p.is_file():
@@ -229,8 +238,72 @@ def load_mapping(path: str | Path | None = None) -> LogMapping:
     except OSError as e:
         raise ProblemError(str(p), "", f"cannot read the mapping file ({e.strerror or e})") from None
     data, _ = parse_toml(raw, str(p))
-    return parse_mapping(data, str(p))
+    return data, p
 
 
-__all__ = ["DEFAULT_MAPPING", "JointColumn", "JointMapping", "LogMapping", "PoseMapping", "load_mapping",
-           "parse_mapping", "resolve_mapping_path"]
+# --------------------------------------------------------------------------- ROS 2 bags
+#: the frames a bag's pose and body velocity are in
+BAG_FRAMES = ("rep103", "ned")
+#: the message types each bag topic may have
+BAG_TOPIC_TYPES = {
+    "pose": ("nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped"),
+    "velocity": ("nav_msgs/msg/Odometry", "geometry_msgs/msg/TwistStamped"),
+    "joint_states": ("sensor_msgs/msg/JointState",),
+    "thrust": ("std_msgs/msg/Float64MultiArray",),
+}
+
+
+@dataclass(frozen=True)
+class BagMapping:
+    """A ROS 2 bag's mapping (``[topics]`` table, ``version = 1``; shipped: ``uvms_opt_ros2``,
+    the topics of ``uvms-opt export --ros2``).
+
+    ``[topics]``: ``pose`` (``nav_msgs/Odometry`` or ``geometry_msgs/PoseStamped``: the vehicle's
+    pose), ``velocity`` (``nav_msgs/Odometry`` twist or ``geometry_msgs/TwistStamped``: the body
+    velocity, in the body frame), ``joint_states`` (``sensor_msgs/JointState``: position and
+    velocity of the problem's joints, in its order or named by ``joints``), ``thrust``
+    (``std_msgs/Float64MultiArray``: each thruster's force, N, in the problem's ``[[thrusters]]``
+    order).  ``frames``: ``"rep103"`` (an ENU world frame and a FLU body frame, REP-103 as the
+    export writes them) or ``"ned"`` (NED and FRD, uvms_opt's own).  ``hold`` (s, optional):
+    how long each thrust message is held (default: the thrust topic's median period).
+    ``current`` (3, NED m/s, optional): the water velocity of the run (default still water).
+    """
+
+    name: str
+    file: str
+    topics: dict[str, str]
+    frames: str
+    joints: tuple[str, ...] | None
+    hold: float | None
+    current: np.ndarray
+
+
+def parse_bag_mapping(data: dict, file: str) -> BagMapping:
+    """Validate a parsed bag mapping document (see :class:`BagMapping`)."""
+    top = Table(data, "", file)
+    version = top.integer("version", FORMAT_VERSION)
+    if version != FORMAT_VERSION:
+        top.fail("version", f"unsupported mapping version {version} (this toolkit reads version {FORMAT_VERSION})")
+    t = top.table("topics")
+    topics = {k: t.string(k) for k in BAG_TOPIC_TYPES}
+    t.finish()
+    joints = _names(top, "joints") if top.has("joints") else None
+    m = BagMapping(top.string("name", Path(file).stem), file, topics,
+                   top.string("frames", "rep103", choices=BAG_FRAMES), joints,
+                   top.number("hold", positive=True) if top.has("hold") else None,
+                   top.array("current", (3,), np.zeros(3)))
+    top.string("description", "")
+    top.finish()
+    return m
+
+
+def load_bag_mapping(path: str | Path) -> BagMapping:
+    """Load and validate a bag mapping file (a path, or the name of a shipped mapping).
+    Raises :class:`~uvms_opt.errors.ProblemError`."""
+    data, p = _read_mapping(path)
+    return parse_bag_mapping(data, str(p))
+
+
+__all__ = ["BAG_FRAMES", "BAG_TOPIC_TYPES", "DEFAULT_MAPPING", "BagMapping", "JointColumn", "JointMapping",
+           "LogMapping", "PoseMapping", "load_bag_mapping", "load_mapping", "parse_bag_mapping", "parse_mapping",
+           "resolve_mapping_path"]
