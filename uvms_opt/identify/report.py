@@ -132,7 +132,7 @@ def _prediction_figure(name: str, t, logged, nominal, identified):
         ax.set_xlabel("t (s)")
     fig.suptitle(f"{name}: body velocity predicted over {HORIZON_S:g} s segments from the logged state",
                  fontsize="small")
-    legend_outside(fig, markerscale=6.0)
+    legend_outside(fig, loc="outside lower center", markerscale=6.0)  # the title is above
     return fig
 
 
