@@ -46,9 +46,14 @@ def controller(problem, **settings):
 
 
 def fail_next_qp(ctrl):
-    """Make the next QP solve of ``ctrl`` fail (``solve_qp`` returns None once)."""
+    """Make the QPs of the next solve of ``ctrl`` fail: ``solve_qp`` returns None for every QP
+    of that solve (the hard QP, its softened retry and the more damped retries alike)."""
+    n = len(ctrl.stats.failed)  # the solve in progress or the next one appends the n-th record
+
     def fail(*args):
-        del ctrl.solve_qp  # back to the method
+        if len(ctrl.stats.failed) > n:  # that solve is over: back to the method
+            del ctrl.solve_qp
+            return ctrl.solve_qp(*args)
         return None
 
     ctrl.solve_qp = fail

@@ -1,7 +1,7 @@
 """The files of a Monte Carlo campaign (``uvms-opt sweep --out DIR``).
 
 ``runs.csv``
-    One row per run (inputs, seed, status, error, summary metrics), appended with one
+    One row per run (inputs, seed, status, error, summary metrics, keep-out penetration), appended with one
     ``write`` and a flush as each run finishes, so a killed command keeps every finished row.
     On resumption an incomplete last line (a write cut by the kill) is dropped.
 ``manifest.json``
@@ -37,9 +37,12 @@ INPUT_COLUMNS = ("index", "controller", "seed", "duration_s", "current_speed_m_s
 METRICS = ("rms_position_error_m", "rms_attitude_error_rad", "rms_joint_error_rad", "rms_end_effector_error_m",
            "max_end_effector_error_m", "max_thrust_N", "thrust_saturation_fraction", "residual_wrench_max",
            "thruster_energy_J", "failed_steps")
+#: how far the run entered the [plan]'s keep-out zones (m; negative: the least clearance; empty
+#: without zones), :func:`uvms_opt.sweep.runner.keep_out_penetration`; not aggregated
+KEEP_OUT_COLUMNS = ("keep_out_penetration_m",)
 #: wall-clock figures: not reproducible from run to run
 TIMING_COLUMNS = ("wall_time_s", "solver_step_ms_median")
-COLUMNS = INPUT_COLUMNS + ("status", "error") + METRICS + ("simulated_s",) + TIMING_COLUMNS
+COLUMNS = INPUT_COLUMNS + ("status", "error") + METRICS + KEEP_OUT_COLUMNS + ("simulated_s",) + TIMING_COLUMNS
 _INTEGER = {"index", "seed"}
 _TEXT = {"controller", "status", "error", "failed_thrusters", "failure_times_s"}
 

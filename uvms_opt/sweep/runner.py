@@ -20,6 +20,7 @@ import contextlib
 import dataclasses
 import functools
 import logging
+import math
 import os
 import time
 from collections.abc import Sequence
@@ -126,25 +127,68 @@ def failed_row(sample: dict, controller: str, error: BaseException, wall: float 
     return row
 
 
+def keep_out_penetration(problem, eta, q) -> float:
+    """m: how deep the run's states went into the ``[plan]``'s keep-out spheres and boxes, the
+    largest over time and over the points the planner and the MPC keep out (the vehicle origin
+    with ``vehicle_radius``, each link cylinder's ends and centre with its radius) of the
+    point's sphere's depth inside the zone (negative: the least clearance); NaN without zones.
+    ``eta`` (T, 6), ``q`` (T, N): the logged states."""
+    plan = problem.plan
+    zones = () if plan is None else tuple(plan.keep_out) + tuple(plan.keep_out_box)
+    if not zones:
+        return math.nan
+    from uvms_opt.ocp.constraints import PathConstraints
+
+    pc = PathConstraints(problem, problem.model, plan)
+    n = problem.model.n_joints
+    x = np.zeros((12 + 2 * n, len(eta)))
+    x[0:6], x[6:6 + n] = np.asarray(eta, float).T, np.asarray(q, float).T
+    # the map stacks each state's (3, points) block side by side: (3, T, points) -> (3, points, T)
+    pts = np.asarray(pc.points.map(len(eta))(x)).reshape(3, len(eta), -1).transpose(0, 2, 1)
+    r = pc.point_radii[:, None]
+    worst = -math.inf
+    for ko in plan.keep_out:
+        dist = np.linalg.norm(pts - np.asarray(ko.center)[:, None, None], axis=0)
+        worst = max(worst, float(np.max(ko.radius + r - dist)))
+    for bx in plan.keep_out_box:
+        c, h = np.asarray(bx.center)[:, None, None], np.asarray(bx.half_size)[:, None, None]
+        outside = np.maximum(np.abs(pts - c) - h, 0.0)  # per axis, beyond the box's faces
+        worst = max(worst, float(np.max(r - np.linalg.norm(outside, axis=0))))
+    return worst
+
+
 def run_sample(problem_text: str, sample: dict, controller: str) -> dict:
     """One run of a campaign (the Dask task): plain data in (the problem's TOML text, the
     sample's inputs, a controller name), one row out.  Every exception of the run is caught
-    into the row (``status = "failed"``, ``error = "<type>: <message>"``)."""
+    into the row (``status = "failed"``, ``error = "<type>: <message>"``).  With keep-out
+    zones in the ``[plan]`` the run is logged to a temporary file, for
+    :func:`keep_out_penetration` of its states."""
     t0 = time.perf_counter()
     try:
+        import tempfile
+
+        from uvms_opt.results.reader import read_run
         from uvms_opt.sim.closed_loop import simulate
 
         problem = _problem_from_text(problem_text)
-        # the plant differs per sample: compiled only if the [sweep] asks for it.  The MPC's
-        # stage functions are the nominal model's (cached C after the first run) and far too
-        # slow interpreted, so they are always compiled; FBL follows the [sweep] (generating
-        # the C to find it in the cache costs about 0.1 s per run)
-        s = simulate(apply_sample(problem, sample), controller=controller,
-                     compile=problem.sweep.compile or controller == "mpc", compile_plant=problem.sweep.compile)
+        zones = problem.plan is not None and bool(problem.plan.keep_out or problem.plan.keep_out_box)
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "run.mcap" if zones else None
+            # the plant differs per sample: compiled only if the [sweep] asks for it.  The MPC's
+            # stage functions are the nominal model's (cached C after the first run) and far too
+            # slow interpreted, so they are always compiled; FBL follows the [sweep] (generating
+            # the C to find it in the cache costs about 0.1 s per run)
+            s = simulate(apply_sample(problem, sample), controller=controller, out=out,
+                         compile=problem.sweep.compile or controller == "mpc", compile_plant=problem.sweep.compile)
+            depth = math.nan
+            if out is not None:
+                st = read_run(out).topic("/state")
+                depth = keep_out_penetration(problem, st["eta"], st["q"])
     except Exception as e:  # a failed run is a result of the campaign, not the end of it
         return failed_row(sample, controller, e, time.perf_counter() - t0)
     row = sample_row(sample, controller)
-    row.update({m: s[m] for m in METRICS}, status="finished", error="", simulated_s=s["simulated_s"],
+    row.update({m: s[m] for m in METRICS}, keep_out_penetration_m=depth,
+               status="finished", error="", simulated_s=s["simulated_s"],
                wall_time_s=time.perf_counter() - t0, solver_step_ms_median=s["solver_step_ms_median"])
     return row
 

@@ -23,15 +23,21 @@ sensitivities, from the forward dynamics and the Jacobian of the recursive Newto
 algorithm: ``d zeta_dot / dx = -M^-1 d RNEA / dx``, three times cheaper than differentiating
 the articulated-body algorithm) and the residuals, condenses the QP onto the controls
 (:func:`uvms_opt.control.mpc.condensing.condense`) and solves it with daqp (exact active set)
-or proxsuite.  In ``rti`` mode one iteration per period from the previous solution shifted by
-one period (the real-time iteration of Diehl et al.), in ``converged`` mode iterations until
-the step is below ``tolerance``.  ``solver = "fatrop"`` or ``"ipopt"`` solves the same OCP to
+or proxsuite, the state rows hard or, if that QP is not solved (infeasible, or too thin for
+the solver), softened by exact-penalty slacks (:mod:`uvms_opt.control.mpc.state_qp`).  The
+step's length comes from a filter line search on the tracking cost and the infeasibility
+(shooting gaps, state-row violations), and a Levenberg-Marquardt damping, 0 while full steps
+are accepted, grows after short steps and failed QPs (:mod:`uvms_opt.control.mpc.acceptance`).
+In ``rti`` mode one iteration per period from the previous solution shifted by one period
+(the real-time iteration of Diehl et al.), in ``converged`` mode iterations until the step is
+below ``tolerance``.  ``solver = "fatrop"`` or ``"ipopt"`` solves the same OCP to
 convergence with CasADi's NLP solvers instead (:class:`uvms_opt.control.mpc.nlp.NLPSolver`,
 fed by :meth:`MPCController.tracking_ocp`).  The stage functions are generated as C,
 compiled once and cached like the model's fast paths; the horizon is a serial map over them.
 
-A failed solve (QP infeasible or not solved, non-finite step) keeps the previous solution
-shifted by one period, applies its first control and is counted (``failed_steps``).
+A failed solve (neither QP solved even at the largest damping, or a non-finite step) keeps
+the previous solution shifted by one period, applies its first control and is counted
+(``failed_steps``).
 """
 from __future__ import annotations
 
@@ -39,12 +45,13 @@ import math
 import time
 from dataclasses import dataclass, field
 
-import casadi as ca
 import numpy as np
 
+from uvms_opt.control.mpc.acceptance import Damping, MeritFunctions, accept_step, infeasibility
 from uvms_opt.control.mpc.condensing import condense
 from uvms_opt.control.mpc.nlp import NLP_ABS_EPS, NLPSolver, TrackingOCP
-from uvms_opt.control.mpc.stage import stage_functions
+from uvms_opt.control.mpc.stage import path_function, stage_functions
+from uvms_opt.control.mpc.state_qp import hard_qp, softened_qp, violation_units
 from uvms_opt.control.qp import dense_qp
 from uvms_opt.control.references import ReferenceTable
 from uvms_opt.control.types import Command
@@ -81,12 +88,19 @@ PERIOD_TOLERANCE = 1e-9
 class MPCStats:
     """Per-solve records (one entry per OCP solve): ``solve_time_s`` wall time (s),
     ``iterations`` (SQP or NLP), ``failed`` (the shifted previous solution was applied),
-    ``cost`` at the last linearisation.  Summarised by :func:`uvms_opt.sim.metrics.solver_summary`."""
+    ``cost`` at the last linearisation, ``softened`` (a QP of the solve was the softened one
+    of :mod:`uvms_opt.control.mpc.state_qp`) and ``slack`` (its largest slack, in the state row's
+    units: rad, rad/s, m, or relative to a nonlinear row's bound; 0 if none), ``step_size`` (of
+    the last SQP iteration, from :func:`uvms_opt.control.mpc.acceptance.accept_step`).  Summarised by
+    :func:`uvms_opt.sim.metrics.solver_summary`."""
 
     solve_time_s: list = field(default_factory=list)
     iterations: list = field(default_factory=list)
     failed: list = field(default_factory=list)
     cost: list = field(default_factory=list)
+    softened: list = field(default_factory=list)
+    slack: list = field(default_factory=list)
+    step_size: list = field(default_factory=list)
 
 
 class MPCController:
@@ -156,6 +170,11 @@ class MPCController:
         self.u_scale = self.actuation.u_scale
         self._weights()
         self._build_functions(compile)
+        # the unit of each state row's violation, in the row order of _state_rows
+        unit_c = violation_units(self.lb_c, self.ub_c, INF_BOUND)
+        self._row_unit = np.r_[np.ones(self.N * len(self.sel)), np.tile(unit_c, self.N)]
+        self._merit = MeritFunctions(self._ode, self._res, self._path, self.h, settings.integrator_steps, self.sel,
+                                     self.lb_x, self.ub_x, self.lb_c, self.ub_c, unit_c)
         self.d_hat = np.zeros(self.nv)  # estimated generalized-force disturbance (body wrench at CO, joint N m)
         self._last: tuple[float, np.ndarray, np.ndarray] | None = None  # (t, x0, u0) of the previous solve
         self._shift = 1  # stages the guess moved since the previous solve
@@ -165,6 +184,9 @@ class MPCController:
         self.U: np.ndarray | None = None
         self.stats = MPCStats()
         self.qp_rows = 0
+        self.slack, self.softened, self.step_size = 0.0, False, 1.0  # of the current solve (see MPCStats)
+        self.damping = Damping()
+        self._merit0 = (math.nan, math.nan)  # (f, theta) at the last linearisation point
         self.k = 0
         self._held: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
@@ -218,23 +240,11 @@ class MPCController:
         self._res.inputs[6][N] = self.w_term
 
     def _nonlinear_function(self):
-        """The nonlinear rows of :attr:`path` (manipulability, keep-out) as one SX function
-        ``x -> (c, dc/dx)`` with the bounds ``self.lb_c``, ``self.ub_c`` (clipped to
-        :data:`INF_BOUND`); None if there are none."""
-        self.n_c = 0
-        self.lb_c, self.ub_c = np.zeros(0), np.zeros(0)
-        if self.path is None:
-            return None
-        x = ca.SX.sym("x", self.nx)
-        cons = self.path.nonlinear(x)
-        if not cons:
-            return None
-        c = ca.vertcat(*[e for _, e, _, _ in cons])
-        self.n_c = c.shape[0]
-        lo = [np.broadcast_to(np.asarray(a, float), (e.numel(),)) for _, e, a, _ in cons]
-        hi = [np.broadcast_to(np.asarray(b, float), (e.numel(),)) for _, e, _, b in cons]
-        self.lb_c, self.ub_c = np.minimum(np.concatenate(lo), INF_BOUND), np.minimum(np.concatenate(hi), INF_BOUND)
-        return ca.Function("mpc_path", [x], [ca.densify(c), ca.densify(ca.jacobian(c, x))], ["x"], ["c", "c_x"])
+        """:func:`~uvms_opt.control.mpc.stage.path_function` of :attr:`path` (None without
+        rows), with ``self.n_c`` rows and their bounds ``self.lb_c``, ``self.ub_c``."""
+        path, self.lb_c, self.ub_c = path_function(self.path, self.nx, INF_BOUND)
+        self.n_c = len(self.lb_c)
+        return path
 
     def tracking_ocp(self) -> TrackingOCP:
         """This controller's OCP as data for :class:`~uvms_opt.control.mpc.nlp.NLPSolver`
@@ -319,6 +329,7 @@ class MPCController:
         P, V, A = self.preview.sample(times)
         self._res.inputs[2][:], self._res.inputs[3][:], self._res.inputs[4][:] = P, V, A
         iters, ok, cost = 0, True, math.nan
+        self.slack, self.softened, self.step_size = 0.0, False, 1.0
         max_it = 1 if self.s.mode == "rti" else self.s.max_iterations
         X, U = Xw.copy(), Uw.copy()
         if self.s.solver != "sqp":
@@ -334,9 +345,12 @@ class MPCController:
                 ok = False
                 break
             dX, dU, cost = step
-            X += dX
-            U += dU
-            if np.max(np.abs(dU)) <= self.s.tolerance * (1.0 + np.max(np.abs(U))):
+            # the step's size from the line search (1 wherever the linearisation holds)
+            self.step_size = a = accept_step(self._merit, X, U, dX, dU, self._x0, current=self._merit0)
+            self.damping.update(a)
+            X += a * dX
+            U += a * dU
+            if np.max(np.abs(a * dU)) <= self.s.tolerance * (1.0 + np.max(np.abs(U))):
                 break
         if ok:
             self.X, self.U = X, U
@@ -349,6 +363,9 @@ class MPCController:
         self.stats.iterations.append(iters)
         self.stats.failed.append(not ok)
         self.stats.cost.append(cost)
+        self.stats.softened.append(self.softened)
+        self.stats.slack.append(self.slack)
+        self.stats.step_size.append(self.step_size)
         self._last = (t, x0.copy(), np.clip(U[0], self.lb_u, self.ub_u).copy())
         return U[0]
 
@@ -386,31 +403,38 @@ class MPCController:
         return self.X, self.U
 
     def _sqp_step(self, X, U, x0):
-        """One Gauss-Newton step at ``(X, U)``: returns ``(dX, dU, cost)`` or None on failure."""
+        """One Gauss-Newton step at ``(X, U)``: ``(dX, dU, cost)``, or None if no QP is solved:
+        the hard QP, else the softened one (:mod:`uvms_opt.control.mpc.state_qp`), each
+        again with more damping until :data:`~uvms_opt.control.mpc.acceptance.DAMPING_MAX`."""
         N = self.N
         lin = self.linearize(X, U)
         H, g, Xs, c = self.condense(lin, self._x0 - X[0])
         lb = np.tile(self.lb_u, N) - U.ravel()
         ub = np.tile(self.ub_u, N) - U.ravel()
         Ac, lbA, ubA = self._state_rows(X, Xs, c)
+        # the merit of (X, U) for the line search, from this linearisation (the path rows'
+        # values at X[1:] are still in their buffer)
+        cv = self._path.outputs[0].reshape(N, self.n_c) if self._path is not None else None
+        self._merit0 = (lin["cost"], infeasibility(self._merit, X, X[1:] + lin["d"], self._x0, cv))
         # the QP in the scaled controls z = dU / s
         sc = np.tile(self.u_scale, N)
         Hs, gs, Acs = H * np.outer(sc, sc), g * sc, Ac * sc
-        # state constraints screened: only rows within SCREEN of their bound at dU = 0 go into
-        # the QP; rows the solution violates are added and the QP solved again (exact: a
-        # relaxation's optimum that is feasible for every row is the optimum of the whole QP)
-        rows = np.flatnonzero(np.minimum(-lbA, ubA) < self.SCREEN)
-        while True:
-            z = self.solve_qp(Hs, gs, Acs[rows], lb / sc, ub / sc, lbA[rows], ubA[rows])
-            if z is None or not np.all(np.isfinite(z)):
-                return None
-            v = Acs @ z
-            bad = np.flatnonzero((v < lbA - QP_FEASIBILITY_TOLERANCE) | (v > ubA + QP_FEASIBILITY_TOLERANCE))
-            bad = np.setdiff1d(bad, rows)
-            if not len(bad):
+        diag = np.diag_indices_from(Hs)
+        H0 = Hs[diag].copy()
+        while True:  # hard, then softened; then both again more damped (acceptance.Damping)
+            Hs[diag] = H0 + self.damping.weight
+            z, rows = hard_qp(self.solve_qp, Hs, gs, Acs, lb / sc, ub / sc, lbA, ubA, self.SCREEN,
+                              QP_FEASIBILITY_TOLERANCE)
+            self.qp_rows = len(rows)
+            if z is not None:
                 break
-            rows = np.union1d(rows, bad)
-        self.qp_rows = len(rows)
+            z, self.qp_rows, slack = softened_qp(self.solve_qp, Hs, gs, Acs, lb / sc, ub / sc, lbA, ubA,
+                                                 self._row_unit, self.SCREEN, QP_FEASIBILITY_TOLERANCE, INF_BOUND)
+            if z is not None:
+                self.slack, self.softened = max(self.slack, slack), True
+                break
+            if not self.damping.raise_():
+                return None
         dU = z * sc
         dX = Xs @ dU + c
         return dX, dU.reshape(N, self.nu), lin["cost"]

@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import casadi as ca
+import numpy as np
 
 from uvms_opt.dynamics import spatial as sp
 from uvms_opt.dynamics.actuation import ThrusterActuation
@@ -77,3 +78,22 @@ def stage_functions(model, actuation: ThrusterActuation) -> StageFunctions:
                            ["x", "u", "p_ref", "v_ref", "a_ref", "current", "sqrt_w", "d"],
                            ["r", "r_x", "r_u", "u_ff"])
     return StageFunctions(ode_jac, ode, residual)
+
+
+def path_function(path, nx: int, inf: float):
+    """``(fn, lb_c, ub_c)``: the nonlinear rows of ``path``
+    (:class:`~uvms_opt.ocp.constraints.PathConstraints`; manipulability, keep-out) as one SX
+    function ``mpc_path: x -> (c, dc/dx)`` on states of ``nx``, and their bounds clipped to
+    ``inf``; ``(None, [], [])`` without ``path`` or rows."""
+    none = (None, np.zeros(0), np.zeros(0))
+    if path is None:
+        return none
+    x = ca.SX.sym("x", nx)
+    cons = path.nonlinear(x)
+    if not cons:
+        return none
+    c = ca.vertcat(*[e for _, e, _, _ in cons])
+    lo = [np.broadcast_to(np.asarray(a, float), (e.numel(),)) for _, e, a, _ in cons]
+    hi = [np.broadcast_to(np.asarray(b, float), (e.numel(),)) for _, e, _, b in cons]
+    fn = ca.Function("mpc_path", [x], [ca.densify(c), ca.densify(ca.jacobian(c, x))], ["x"], ["c", "c_x"])
+    return fn, np.minimum(np.concatenate(lo), inf), np.minimum(np.concatenate(hi), inf)
