@@ -1,6 +1,7 @@
-"""Every verb of ``uvms-opt`` on every shipped problem (the default one's main job is also tested in
-``tests/reliability/test_outputs.py`` and ``tests/reliability/test_faults.py``): each problem ships a ``[scenario]``, a ``[plan]``
-and a ``[sweep]``, so nothing a new user tries on it fails for want of a table.  Short settings
+"""Every verb of ``uvms-opt`` on every shipped problem (the default one's main job is also
+tested in ``tests/reliability/test_outputs.py`` and ``tests/reliability/test_faults.py``): each
+problem ships a ``[scenario]``, a ``[plan]`` and a ``[sweep]``, so nothing a new user tries on
+it fails for want of a table.  Short settings
 (few knots, short durations) keep the runs small; the C code of each problem is compiled once
 (one test class per problem, so the workers share them out)."""
 from __future__ import annotations
