@@ -8,6 +8,7 @@ from dataclasses import replace
 import casadi as ca
 import numpy as np
 import pytest
+from conftest import MODEL_PROBLEMS, load_test_problem, random_state
 
 import uvms_opt
 from uvms_opt.dynamics.actuation import ThrusterActuation
@@ -51,6 +52,28 @@ def test_earth_fixed_residual_vanishes_on_the_forward_model(problem, current):
     assert np.allclose(acc, v_dot, atol=1e-9)
     rate = np.array(ca.Function("p", [], [ef.position_rate(ca.DM(x))])()["o0"]).reshape(-1)
     assert np.allclose(rate, np.array(xi_rate(xb)).reshape(-1)[:6 + m.n_joints], atol=1e-12)
+
+
+@pytest.mark.parametrize("name", MODEL_PROBLEMS)
+@pytest.mark.parametrize("current", [np.zeros(3), np.array([0.3, -0.2, 0.1])])
+def test_factored_residual_equals_the_literal_eq_19(name, current):
+    """The NLP's residual ``J^-T (RNEA(q, eta, J^-1 xi_dot, J^-1 (xi_ddot - Jdot zeta)) - tau)``
+    is Eq. (19) as written, ``M_e xi_ddot + C_e xi_dot + D_e xi_dot + g_e - J^-T tau`` (the
+    complete bias ``n_e`` with a current), as SX functions evaluated at random states, rates
+    and forces: the same values to rounding."""
+    m = load_test_problem(name).model
+    if m.n_joints > 6:
+        pytest.skip("the earth-fixed form needs N <= 6")
+    ef = EarthFixedFormulation(m, current)
+    x, v_dot, tau = ca.SX.sym("x", 6 + m.n_joints + m.nv), ca.SX.sym("v_dot", m.nv), ca.SX.sym("tau", m.nv)
+    both = ca.Function("both", [x, v_dot, tau], [ef.residual(x, v_dot, tau), ef.residual_literal(x, v_dot, tau)])
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        q, eta, zeta, _zeta_dot = random_state(rng, m.n_joints)
+        x_k = ef.to_nlp(np.r_[eta, q, zeta])
+        fast, literal = (np.array(r).reshape(-1) for r in both(x_k, rng.uniform(-2, 2, m.nv),
+                                                                 rng.uniform(-50, 50, m.nv)))
+        assert np.abs(fast - literal).max() <= 1e-9 * max(1.0, np.abs(literal).max())
 
 
 def test_coordinates_round_trip(problem):

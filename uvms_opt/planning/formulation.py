@@ -14,9 +14,13 @@ the velocity part of the NLP state ``x = [eta; q; v]``:
   ``M_e = J^-T M J^-1``, ``C_e = J^-T (C - M J^-1 Jdot) J^-1``, ``D_e = J^-T D J^-1``,
   ``g_e = J^-T g`` (:meth:`uvms_opt.dynamics.model.UVMSModel.earth_frame`; with a current
   the Coriolis and damping terms act on the velocity relative to the water and the model's
-  complete bias ``n_e`` replaces ``C_e xi_dot + D_e xi_dot + g_e``).  ``J`` is inverted in
-  closed form: the form needs the task Jacobian ``S J_2`` (N x N) of the arm regular along the
-  whole path (see ``docs/model.md``, "Planning in body or earth-fixed coordinates").
+  complete bias ``n_e`` replaces ``C_e xi_dot + D_e xi_dot + g_e``), evaluated in the
+  factored form ``J^-T (RNEA(q, eta, zeta, zeta_dot) - tau)`` of the same value
+  (:meth:`EarthFixedFormulation.residual`; the literal one is
+  :meth:`EarthFixedFormulation.residual_literal`).  ``J^-1`` is applied, never formed:
+  ``J_R^-1`` in closed form and one inverse of the task Jacobian ``S J_2`` (N x N) of the arm,
+  which must stay regular along the whole path (see ``docs/model.md``, "Planning in body or
+  earth-fixed coordinates").
 
 The continuous problems are the same; the discrete ones differ at the order of the
 collocation (the collocation polynomials interpolate ``zeta`` or ``xi_dot``).  Costs and path
@@ -44,6 +48,11 @@ class Formulation:
     """
 
     name = ""
+    #: the C compiler's optimisation flag for the planner's compiled per-knot libraries
+    compile_optimize = "-O1"
+    #: whether the collocation residual merges the subexpressions that the kinematics and the
+    #: residual at a point compute twice (``casadi.cse``; it changes the last bits of the values)
+    merge_subexpressions = False
 
     def __init__(self, model, current):
         self.model, self.n, self.nv = model, model.n_joints, model.nv
@@ -118,39 +127,104 @@ class BodyFormulation(Formulation):
         return self.model.forward_dynamics(q, eta, zeta, tau, self.current)
 
 
+class _TaskJacobian:
+    """``J = [[J_R, 0], [S J_1, S J_2]]`` ((6 + N) x (6 + N)) at a configuration, applied to
+    vectors without forming ``J^-1``: ``J_R^-1 = diag(R^T, T^-1)`` in closed form, and
+    ``(S J_2)^-1`` (N x N, the only general inverse) built once and shared by every product."""
+
+    def __init__(self, model, S, eta, q):
+        J_R, J_1, J_2 = model.jacobians(q, eta)
+        self.J_R, self.SJ1 = J_R, S @ J_1
+        self.SJ2 = S @ J_2
+        self.R = sp.rpy_matrix(CASADI, eta[3], eta[4], eta[5])
+        self.T_inv = sp.euler_rate_matrix_inv(CASADI, eta[3], eta[4])
+        self.SJ2_inv = ca.inv(self.SJ2)
+
+    def times(self, zeta):
+        """``J zeta``."""
+        nu = zeta[0:6]
+        return ca.vertcat(self.J_R @ nu, self.SJ1 @ nu + self.SJ2 @ zeta[6:])
+
+    def solve(self, v):
+        """``J^-1 v``: ``nu = J_R^-1 v[0:6]``, ``qdot = (S J_2)^-1 (v[6:] - S J_1 nu)``."""
+        nu = ca.vertcat(self.R.T @ v[0:3], self.T_inv @ v[3:6])
+        return ca.vertcat(nu, self.SJ2_inv @ (v[6:] - self.SJ1 @ nu))
+
+    def solve_transposed(self, r):
+        """``J^-T r``: ``y = (S J_2)^-T r[6:]``, ``J_R^-T (r[0:6] - (S J_1)^T y)`` above it."""
+        y = self.SJ2_inv.T @ r[6:]
+        top = r[0:6] - self.SJ1.T @ y
+        return ca.vertcat(self.R @ top[0:3], self.T_inv.T @ top[3:6], y)
+
+
 class EarthFixedFormulation(Formulation):
-    """``v = xi_dot = J zeta``; Eq. (19) (see the module docstring).  N <= 6 joints."""
+    """``v = xi_dot = J zeta``; Eq. (19) (see the module docstring).  N <= 6 joints.
+
+    :meth:`residual` is the value of Eq. (19), evaluated in the factored form
+    ``J^-T (RNEA(q, eta, zeta, zeta_dot) - tau)`` with ``zeta = J^-1 xi_dot`` and
+    ``zeta_dot = J^-1 (xi_ddot - Jdot zeta)``: from ``M_e = J^-T M J^-1`` and
+    ``n_e = J^-T (n - M J^-1 Jdot zeta)`` (``docs/model.md``, "The earth-fixed form"),
+    ``M_e xi_ddot + n_e - J^-T tau = J^-T (M zeta_dot + n - tau)``, and the recursive inverse
+    dynamics is ``M zeta_dot + n`` (the current included: it enters ``n`` only).  It is the
+    same value as :meth:`residual_literal` (the matrices ``M_e``, ``C_e``, ``D_e``, ``g_e`` of
+    :meth:`~uvms_opt.dynamics.model.UVMSModel.earth_frame` multiplied out) to rounding, the
+    rows not rescaled, at a fraction of the operations: in the default problem's collocation
+    residual 7.4 k SX instructions instead of 19 k, its Lagrangian Hessian 365 k instead of
+    637 k (the body form's: 5.4 k and 157 k).
+    """
 
     name = "earth_fixed"
+    #: its derivative libraries are 2.3 (collocation) and 7 (costs and path constraints, through
+    #: J^-1) times the body ones: ``-O0`` compiles them in 22 s of CPU instead of 92 s
+    #: (``-O1``), for 1.6 times the solve time (4.0 s against 2.5 s on the default plan, the
+    #: same iterates)
+    compile_optimize = "-O0"
+    merge_subexpressions = True  # J, J^-1 xi_dot: 7.4 k instructions instead of 10.3 k
 
     def __init__(self, model, current):
         if model.n_joints > 6:
             raise ValueError("the earth-fixed formulation needs at most 6 joints (J must be square)")
+        self._S = ca.DM(model.task_selection())
         super().__init__(model, current)
 
-    def _j_inv(self, eta, q):
-        """``J^-1`` ((6 + N) x (6 + N)) at the configuration (independent of the velocity)."""
-        return self.model.earth_frame(q, eta, ca.SX.zeros(self.nv), self.current).J_inv
+    def _jacobian(self, eta, q) -> _TaskJacobian:
+        return _TaskJacobian(self.model, self._S, eta, q)
 
     def body_state(self, x):
         eta, q, xi_dot = self.split(x)
-        return ca.vertcat(eta, q, self._j_inv(eta, q) @ xi_dot)
+        return ca.vertcat(eta, q, self._jacobian(eta, q).solve(xi_dot))
 
     def state_from_body(self, xb):
         eta, q, zeta = self.split(xb)
-        return ca.vertcat(eta, q, self.model.earth_frame(q, eta, zeta, self.current).xi_dot)
+        return ca.vertcat(eta, q, self._jacobian(eta, q).times(zeta))
 
     def position_rate(self, x):
         eta, q, xi_dot = self.split(x)
         # eta_dot is the first block of xi_dot; qdot the joint part of zeta = J^-1 xi_dot
-        return ca.vertcat(xi_dot[0:6], (self._j_inv(eta, q) @ xi_dot)[6:])
+        return ca.vertcat(xi_dot[0:6], self._jacobian(eta, q).solve(xi_dot)[6:])
 
-    def _model(self, x):
-        eta, q, xi_dot = self.split(x)
-        return self.model.earth_frame(q, eta, self._j_inv(eta, q) @ xi_dot, self.current), xi_dot
+    def _j_dot_zeta(self, eta, q, zeta):
+        """``Jdot zeta`` (6 + N) of the model's ``J_R_dot``, ``J_1_dot``, ``J_2_dot``."""
+        _, _, _, J_R_dot, J_1_dot, J_2_dot = self.model.jacobians(q, eta, zeta)
+        nu = zeta[0:6]
+        return ca.vertcat(J_R_dot @ nu, self._S @ (J_1_dot @ nu + J_2_dot @ zeta[6:]))
 
     def residual(self, x, v_dot, tau):
-        e, xi_dot = self._model(x)
+        eta, q, xi_dot = self.split(x)
+        J = self._jacobian(eta, q)
+        zeta = J.solve(xi_dot)
+        zeta_dot = J.solve(v_dot - self._j_dot_zeta(eta, q, zeta))
+        return J.solve_transposed(self.model.inverse_dynamics(q, eta, zeta, zeta_dot, self.current) - tau)
+
+    def residual_literal(self, x, v_dot, tau):
+        """Eq. (19) as written, ``M_e xi_ddot + C_e xi_dot + D_e xi_dot + g_e - J^-T tau`` (with
+        a current, the model's complete bias ``n_e`` for the last three terms), from the
+        :class:`~uvms_opt.dynamics.kinematics.EarthFrameModel`: the reference that
+        :meth:`residual` equals (not used by the planner: about 3 times the operations)."""
+        eta, q, xi_dot = self.split(x)
+        # zeta = J^-1 xi_dot with the model's own J^-1 (it does not depend on the velocity)
+        J_inv = self.model.earth_frame(q, eta, ca.SX.zeros(self.nv), self.current).J_inv
+        e = self.model.earth_frame(q, eta, J_inv @ xi_dot, self.current)
         if self.has_current:  # C_e, D_e on the relative velocity: the model's complete bias
             bias = e.n_e
         else:
@@ -160,10 +234,11 @@ class EarthFixedFormulation(Formulation):
     def acceleration(self, x, tau):
         # xi_ddot = J zeta_dot + Jdot zeta, zeta_dot of the articulated-body algorithm: Eq. (19)
         # solved for xi_ddot without a symbolic factorisation of M_e
-        e, _xi_dot = self._model(x)
-        eta, q, zeta = self.split(self.body_state(x))
+        eta, q, xi_dot = self.split(x)
+        J = self._jacobian(eta, q)
+        zeta = J.solve(xi_dot)
         zeta_dot = self.model.forward_dynamics(q, eta, zeta, tau, self.current)
-        return e.J @ zeta_dot + e.Jdot @ zeta
+        return J.times(zeta_dot) + self._j_dot_zeta(eta, q, zeta)
 
 
 FORMULATIONS = {"body": BodyFormulation, "earth_fixed": EarthFixedFormulation}

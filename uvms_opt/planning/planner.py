@@ -183,19 +183,23 @@ class Planner:
     def _compile_stage_functions(self):
         """The per-knot functions (the transcription's, path constraints, stage cost) with their
         first and second derivatives as C (:func:`uvms_opt.dynamics.codegen.with_derivatives`),
-        compiled once at ``-O1`` (about 30 s, cached by hash); the NLP is then not expanded and
-        CasADi calls the compiled derivatives for the constraint Jacobian and the Lagrangian
-        Hessian.  Without a compiler, or with a transcription that is not compiled (multiple
-        shooting), the expanded SX NLP is used (``compile_reason`` says why)."""
+        compiled once at the formulation's ``compile_optimize`` (body ``-O1``, earth-fixed
+        ``-O0``: about 20 s of CPU each on the default problem; cached by hash); the NLP is
+        then not expanded and CasADi calls the compiled derivatives for the constraint Jacobian
+        and the Lagrangian Hessian.  Without a compiler, or with a transcription that is not
+        compiled (multiple shooting), the expanded SX NLP is used (``compile_reason`` says
+        why)."""
         libs, reason = self.transcription.compilable()
         if not libs:
             self.compile_reason = reason
             return
-        # the small problem-specific functions apart from the transcription's library
-        libs = libs + [("uvms_plan_stage", [self.L] + ([self._path_fn] if self._path_rows else []))]
+        # the small problem-specific functions apart from the transcription's library (at the
+        # formulation's level too: the earth-fixed ones, through J^-1, take 18 s at -O1)
+        libs = libs + [("uvms_plan_stage", [self.L] + ([self._path_fn] if self._path_rows else []),
+                        self.formulation.compile_optimize)]
         loaded, reasons = {}, []
-        for tag, fns in libs:
-            got, ok, reason = compile_functions([g for f in fns for g in with_derivatives(f)], tag, optimize="-O1")
+        for tag, fns, optimize in libs:
+            got, ok, reason = compile_functions([g for f in fns for g in with_derivatives(f)], tag, optimize=optimize)
             reasons.append(reason)
             if not ok:
                 self.compile_reason = reason

@@ -45,9 +45,10 @@ class Transcription:
         """Largest violation of the interval's dynamics at a numeric solution."""
         raise NotImplementedError
 
-    def compilable(self) -> tuple[list[tuple[str, list[ca.Function]]], str]:
-        """``(libraries, reason)``: the functions worth compiling to C, as ``(tag, functions)``
-        per library (none: ``reason`` says why)."""
+    def compilable(self) -> tuple[list[tuple[str, list[ca.Function], str]], str]:
+        """``(libraries, reason)``: the functions worth compiling to C, as
+        ``(tag, functions, optimize)`` per library, ``optimize`` the C compiler's optimisation
+        flag (none: ``reason`` says why)."""
         return [], f"{self.name.replace('_', ' ')} is expanded, not compiled"
 
     def use_compiled(self, loaded: dict[str, ca.Function]) -> None:
@@ -139,9 +140,13 @@ class Collocation(Transcription):
             res.append(formulation.residual(pts[j], xp[6 + n:] / h, tau))
         x_end = sum(D[r] * pts[r] for r in range(d + 1))
         self.end = ca.Function("collocation_end", [x, w], [x_end], ["x", "w"], ["x_end"])
-        self.residual = ca.Function("collocation_residual", [x, w, u, h], [ca.vertcat(*res)], ["x", "w", "u", "h"],
+        residual = ca.vertcat(*res)
+        if formulation.merge_subexpressions:  # e.g. J^-1 xi_dot of the kinematics and residual
+            residual = ca.cse(residual)
+        self.residual = ca.Function("collocation_residual", [x, w, u, h], [residual], ["x", "w", "u", "h"],
                                     ["residual"])
         self.nphys = nphys
+        self.compile_optimize = formulation.compile_optimize
 
     def end_state(self, x, w, u, h):
         return self.end(x, w)
@@ -159,8 +164,8 @@ class Collocation(Transcription):
     def compilable(self):
         # a library of its own (the large one: it depends only on the model, the current and
         # the degree), so that a change of bounds, keep-out zones or objective does not
-        # recompile it
-        return [("uvms_plan_collocation", [self.residual])], ""
+        # recompile it; at the formulation's optimisation level
+        return [("uvms_plan_collocation", [self.residual], self.compile_optimize)], ""
 
     def use_compiled(self, loaded):
         self.residual = loaded[self.residual.name()]
