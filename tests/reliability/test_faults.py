@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 
+from uvms_opt.errors import UVMSError
 from uvms_opt.results.reader import read_run
 from uvms_opt.sweep.results import RUNS_FILE, read_rows
 
@@ -48,6 +49,14 @@ def wait_for(cond, proc, timeout=120.0):
             return True
         time.sleep(0.02)
     return cond()
+
+
+def states_in(path: Path) -> int:
+    """Messages of ``/state`` readable now in the (growing) file at ``path``; 0 if none yet."""
+    try:
+        return len(read_run(path).topic("/state").t)
+    except (KeyError, UVMSError):
+        return 0
 
 
 def stop(proc, signame) -> tuple[int, str]:
@@ -87,7 +96,9 @@ def test_simulate_interrupted_leaves_the_previous_or_a_complete_result(signame, 
     before = digest(out)
     proc = start("simulate", "--duration", "30", "--out", str(out))
     partial = tmp_path / ".run.mcap.partial"
-    assert wait_for(lambda: partial.exists() and partial.stat().st_size > 50_000, proc)
+    # kill only once the file holds complete chunks with states: its size alone can pass while
+    # the first (zstd) chunk is still being written, and then no channel is readable yet
+    assert wait_for(lambda: partial.exists() and partial.stat().st_size > 50_000 and states_in(partial) > 10, proc)
     status, err = stop(proc, signame)
     assert status == expected_status(signame), err
     one_line_or_nothing(err)
