@@ -85,6 +85,20 @@ def random_state(rng: np.random.Generator, n: int, scale: float = 1.0):
     return q, eta, zeta, zeta_dot
 
 
+def open_loop_end(model, plan, current, dt: float = 1e-3):
+    """The simulator's state after the plan's controls ``plan.tau`` applied open loop, each
+    held over its interval, from the plan's start, at step ``dt`` s (one RK4 substep)."""
+    from uvms_opt.sim.plant import Simulator
+
+    sim = Simulator(model, dt, 1, current=current)
+    st = sim.reset(plan.eta[0], plan.q[0])
+    steps = int(round((plan.t[1] - plan.t[0]) / dt))
+    for k in range(len(plan.t) - 1):
+        for _ in range(steps):
+            st = sim.step(plan.tau[k])
+    return st
+
+
 def assert_close(a, b, rel, what=""):
     a, b = np.asarray(a, float), np.asarray(b, float)
     scale = max(1.0, float(np.abs(b).max()))

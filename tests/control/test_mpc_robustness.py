@@ -139,6 +139,15 @@ def test_an_infeasible_qp_gives_the_least_violating_step_and_a_feasible_one_its_
     assert np.abs(z_soft - z_hard).max() < 1e-7 and slack < 1e-9
 
 
+def _at_rest(p):
+    """The MPC of problem ``p`` on its waypoint reference, and its start state at rest."""
+    sc = p.scenario
+    dt = 1.0 / sc.control_rate
+    ref = WaypointReference(sc.initial_eta, sc.initial_q, sc.waypoints, p.reference, dt)
+    ctrl = MPCController(p, p.model, p.mpc, dt, ReferenceTable.from_stepper(ref, 2000, dt), current=sc.current)
+    return ctrl, np.r_[sc.initial_eta, sc.initial_q, np.zeros(6 + ctrl.n)]
+
+
 def test_a_measured_state_past_a_bound_gives_a_bounded_softened_step(keep_out):
     """The vehicle measured 0.1 m above the plan's depth range (z = -1.1 m NED, at rest): the
     thrusters cannot bring it back within one 0.05 s interval, so the hard QP is infeasible
@@ -146,11 +155,7 @@ def test_a_measured_state_past_a_bound_gives_a_bounded_softened_step(keep_out):
     QP's: finite, controls within their bounds, the first predicted depth past the bound by less
     than the measured one (the recorded slack), and back inside the range later in the horizon."""
     p = keep_out
-    sc = p.scenario
-    dt = 1.0 / sc.control_rate
-    ref = WaypointReference(sc.initial_eta, sc.initial_q, sc.waypoints, p.reference, dt)
-    ctrl = MPCController(p, p.model, p.mpc, dt, ReferenceTable.from_stepper(ref, 2000, dt), current=sc.current)
-    x0 = np.r_[sc.initial_eta, sc.initial_q, np.zeros(6 + ctrl.n)]
+    ctrl, x0 = _at_rest(p)
     top = p.plan.depth[0]
     x0[2] = top - 0.1
     ctrl.solve(0.0, x0)
@@ -167,11 +172,7 @@ def test_a_step_that_opens_the_gaps_is_shortened_and_raises_the_damping(keep_out
     first real-time iteration from rest is taken whole.  The damping rises after a short step and falls back to 0 after
     full ones."""
     p = keep_out
-    sc = p.scenario
-    dt = 1.0 / sc.control_rate
-    ref = WaypointReference(sc.initial_eta, sc.initial_q, sc.waypoints, p.reference, dt)
-    ctrl = MPCController(p, p.model, p.mpc, dt, ReferenceTable.from_stepper(ref, 2000, dt), current=sc.current)
-    x0 = np.r_[sc.initial_eta, sc.initial_q, np.zeros(6 + ctrl.n)]
+    ctrl, x0 = _at_rest(p)
     ctrl.solve(0.0, x0)
     U = ctrl.U.copy()
     X = ctrl.rollout(x0, U)

@@ -8,7 +8,7 @@ from dataclasses import replace
 import casadi as ca
 import numpy as np
 import pytest
-from conftest import MODEL_PROBLEMS, load_test_problem, random_state
+from conftest import MODEL_PROBLEMS, load_test_problem, open_loop_end, random_state
 
 import uvms_opt
 from uvms_opt.dynamics.actuation import ThrusterActuation
@@ -125,8 +125,6 @@ def _assert_same_optimum(plans, obj_rel, pos, ang):
 
 @pytest.mark.slow  # two cold solves of the default plan (50 knots) and a warm one
 def test_earth_fixed_and_body_reach_the_same_optimum_on_the_default_plan(problem):
-    from uvms_opt.sim.plant import Simulator
-
     plans = _both(problem, problem.plan)
     _assert_same_optimum(plans, 1e-3, 5e-3, 0.01)
     pl, plan = plans["earth_fixed"]
@@ -135,12 +133,7 @@ def test_earth_fixed_and_body_reach_the_same_optimum_on_the_default_plan(problem
     assert np.linalg.norm(plan.end_effector[-1] - s.goal_end_effector) <= s.goal_end_effector_tolerance + 1e-6
     assert np.abs(plan.zeta[-1]).max() < 1e-6
     # open loop on the simulator (the planner's model): within 1 cm / 0.01 rad of the plan
-    sim = Simulator(pl.model, 1e-3, 1, current=s.current)
-    st = sim.reset(plan.eta[0], plan.q[0])
-    steps = int(round((plan.t[1] - plan.t[0]) / 1e-3))
-    for k in range(len(plan.t) - 1):
-        for _ in range(steps):
-            st = sim.step(plan.tau[k])
+    st = open_loop_end(pl.model, plan, s.current)
     assert np.abs(st.eta[:3] - plan.eta[-1, :3]).max() < 0.01
     assert np.abs(st.eta[3:] - plan.eta[-1, 3:]).max() < 0.01
     assert np.abs(st.q - plan.q[-1]).max() < 0.01

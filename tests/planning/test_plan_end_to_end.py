@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import PROBLEMS_DIR
+from conftest import PROBLEMS_DIR, open_loop_end
 
 import uvms_opt
 from uvms_opt.planning.planner import Planner
@@ -71,17 +71,10 @@ def test_open_loop_resimulation_ends_at_the_planned_state(fatrop_plan):
     """The plan's controls, held over each interval, applied open loop to the simulator (RK4,
     1 ms, the planner's model) end within 1 cm / 0.01 rad of the plan's final state; with the
     exact |v| of the plant model as well."""
-    from uvms_opt.sim.plant import Simulator
-
     p = uvms_opt.load_problem()
     plan = load_plan(fatrop_plan[1])
     for model in (p.model.smoothed(p.plan.abs_eps), p.model):
-        sim = Simulator(model, 1e-3, 1, current=p.plan.current)
-        st = sim.reset(plan.eta[0], plan.q[0])
-        steps = int(round((plan.t[1] - plan.t[0]) / 1e-3))
-        for k in range(len(plan.t) - 1):
-            for _ in range(steps):
-                st = sim.step(plan.tau[k])
+        st = open_loop_end(model, plan, p.plan.current)
         assert np.abs(st.eta[:3] - plan.eta[-1, :3]).max() < 0.01
         assert np.abs(st.eta[3:] - plan.eta[-1, 3:]).max() < 0.01
         assert np.abs(st.q - plan.q[-1]).max() < 0.01
