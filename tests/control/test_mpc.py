@@ -128,8 +128,10 @@ def test_shooting_map_converges_to_the_simulator(problem):
     assert err[2] < err[1] / 4
 
 
-def _kkt_step(ctrl, lin, dx0):
-    """The unconstrained Gauss-Newton step from the sparse KKT system in (dx_0..dx_N, du_0..du_N-1)."""
+def sparse_gauss_newton(ctrl, lin, dx0):
+    """The Gauss-Newton QP of the linearisation ``lin`` in its sparse form, on
+    ``(dx_0..dx_N, du_0..du_N-1)``: ``(J, r, E, e)`` for ``min 1/2 |r + J w|^2`` s.t. ``E w = e``
+    (``dx_0 = dx0`` and the shooting map's linearisation)."""
     N, nx, nu, nr = ctrl.N, ctrl.nx, ctrl.nu, ctrl.nr
     nX, nU = (N + 1) * nx, N * nu
     J = np.zeros(((N + 1) * nr, nX + nU))
@@ -147,9 +149,16 @@ def _kkt_step(ctrl, lin, dx0):
         E[rows, k * nx:(k + 1) * nx] = -lin["A"][k]
         E[rows, nX + k * nu:nX + (k + 1) * nu] = -lin["B"][k]
         e[rows] = lin["d"][k]
+    return J, lin["r"].ravel(), E, e
+
+
+def _kkt_step(ctrl, lin, dx0):
+    """The unconstrained Gauss-Newton step from the sparse KKT system in (dx_0..dx_N, du_0..du_N-1)."""
+    nX = (ctrl.N + 1) * ctrl.nx
+    J, r, E, e = sparse_gauss_newton(ctrl, lin, dx0)
     K = np.block([[J.T @ J, E.T], [E, np.zeros((E.shape[0], E.shape[0]))]])
-    sol = np.linalg.solve(K, np.r_[-J.T @ lin["r"].ravel(), e])
-    return sol[:nX].reshape(N + 1, nx), sol[nX:nX + nU]
+    sol = np.linalg.solve(K, np.r_[-J.T @ r, e])
+    return sol[:nX].reshape(ctrl.N + 1, ctrl.nx), sol[nX:nX + ctrl.N * ctrl.nu]
 
 
 def test_condensed_qp_equals_the_sparse_kkt_solution(problem):

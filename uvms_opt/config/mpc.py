@@ -17,7 +17,7 @@ MPCMode = Literal["rti", "converged"]
 MPC_MODES: tuple[MPCMode, ...] = get_args(MPCMode)
 MPCSolver = Literal["sqp", "fatrop", "ipopt"]
 MPC_SOLVERS: tuple[MPCSolver, ...] = get_args(MPCSolver)
-MPCQPSolver = Literal["daqp", "proxsuite"]
+MPCQPSolver = Literal["daqp", "proxsuite", "hpipm"]
 MPC_QP_SOLVERS: tuple[MPCQPSolver, ...] = get_args(MPCQPSolver)
 
 
@@ -49,7 +49,8 @@ class MPCSettings:
 
     mode: MPCMode = "rti"  #: "rti" (one Gauss-Newton SQP step per period) or "converged"
     solver: MPCSolver = "sqp"  #: "sqp" (Gauss-Newton SQP, condensed QP), or "fatrop" / "ipopt" (converged mode)
-    qp_solver: MPCQPSolver = "daqp"  #: QP of the SQP: "daqp" (exact active set) or "proxsuite"
+    #: QP of the SQP: condensed, "daqp" (exact active set) or "proxsuite"; or stage-wise, "hpipm"
+    qp_solver: MPCQPSolver = "daqp"
     rate: float = 20.0  #: Hz, how often the OCP is solved (the command is held in between)
     horizon: int = 20  #: shooting intervals
     step: float = 0.0  #: s, interval length; 0 = one control period (1 / rate)

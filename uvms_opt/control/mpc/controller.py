@@ -51,6 +51,7 @@ from uvms_opt.control.mpc.acceptance import Damping, MeritFunctions, accept_step
 from uvms_opt.control.mpc.condensing import condense
 from uvms_opt.control.mpc.nlp import NLP_ABS_EPS, NLPSolver, TrackingOCP
 from uvms_opt.control.mpc.stage import path_function, stage_functions
+from uvms_opt.control.mpc.stagewise import build_stagewise
 from uvms_opt.control.mpc.state_qp import hard_qp, softened_qp, violation_units
 from uvms_opt.control.qp import dense_qp
 from uvms_opt.control.references import ReferenceTable
@@ -184,6 +185,7 @@ class MPCController:
         self.U: np.ndarray | None = None
         self.stats = MPCStats()
         self.qp_rows = 0
+        self.qp_fallbacks = 0  # stage-wise QPs HPIPM did not solve (the dense path took over)
         self.slack, self.softened, self.step_size = 0.0, False, 1.0  # of the current solve (see MPCStats)
         self.damping = Damping()
         self._merit0 = (math.nan, math.nan)  # (f, theta) at the last linearisation point
@@ -227,6 +229,10 @@ class MPCController:
         else:
             self.compiled = False
         self._path = FastFunction(path.map(N), batch=N) if path is not None else None
+        self._sw = None if self.s.qp_solver != "hpipm" else build_stagewise(
+            fns, path, self.lb_c, self.ub_c, N=N, nx=self.nx, nu=self.nu, h=self.h, steps=self.s.integrator_steps,
+            sel=self.sel, lb_x=self.lb_x, ub_x=self.ub_x, current=self.current, w_stage=self.w_stage,
+            w_term=self.w_term, u_scale=self.u_scale, compile=compile)
         self._ode_jac = FastFunction(ode_jac.map(N), batch=N)
         self._ode = FastFunction(ode.map(N), batch=N)
         self._ode1 = FastFunction(ode)  # one state: the disturbance observer's prediction
@@ -403,9 +409,19 @@ class MPCController:
         return self.X, self.U
 
     def _sqp_step(self, X, U, x0):
-        """One Gauss-Newton step at ``(X, U)``: ``(dX, dU, cost)``, or None if no QP is solved:
-        the hard QP, else the softened one (:mod:`uvms_opt.control.mpc.state_qp`), each
-        again with more damping until :data:`~uvms_opt.control.mpc.acceptance.DAMPING_MAX`."""
+        """One Gauss-Newton step at ``(X, U)``: ``(dX, dU, cost)``, or None if no QP is solved.
+        With ``qp_solver = "hpipm"`` the stage-wise QP (:mod:`uvms_opt.control.mpc.stagewise`);
+        if HPIPM does not solve it, or with a dense solver, the condensed path: the hard QP, else
+        the softened one (:mod:`uvms_opt.control.mpc.state_qp`), each again with more damping
+        until :data:`~uvms_opt.control.mpc.acceptance.DAMPING_MAX`."""
+        if self._sw is not None:
+            step = self.solve_stagewise(X, U)
+            cv = step.c if self._path is not None else None
+            self._merit0 = (step.cost, infeasibility(self._merit, X, X[1:] + step.gap, self._x0, cv))
+            if step.dX is not None and step.dU is not None:
+                self.qp_rows = self.N * (len(self.sel) + self.n_c)
+                return step.dX, step.dU, step.cost
+            self.qp_fallbacks += 1
         N = self.N
         lin = self.linearize(X, U)
         H, g, Xs, c = self.condense(lin, self._x0 - X[0])
@@ -438,6 +454,14 @@ class MPCController:
         dU = z * sc
         dX = Xs @ dU + c
         return dX, dU.reshape(N, self.nu), lin["cost"]
+
+    def solve_stagewise(self, X, U):
+        """The stage-wise QP's step at ``(X, U)``
+        (:meth:`uvms_opt.control.mpc.stagewise.StagewiseQP.solve`; preview inputs set).  Tests
+        wrap this method of one instance to make HPIPM's solves fail."""
+        r = self._res.inputs
+        assert self._sw is not None, "qp_solver = 'hpipm' builds the stage-wise QP"
+        return self._sw.solve(X, U, self._x0, r[2], r[3], r[4], self.d_hat, self.lb_u, self.ub_u, self.damping.weight)
 
     def _state_rows(self, X, Xs, c):
         """The state constraints of the predicted states ``x_1..x_N`` as rows on ``dU``:
@@ -487,7 +511,8 @@ class MPCController:
         """``argmin 1/2 z^T H z + g^T z`` s.t. ``lb <= z <= ub``, ``lbA <= A z <= ubA`` with the
         settings' ``qp_solver`` (:func:`uvms_opt.control.qp.dense_qp`); None if the solver did
         not solve it.  Tests wrap this method of one instance to make its solves fail."""
-        return dense_qp(self.s.qp_solver, H, g, A, lb, ub, lbA, ubA,
+        solver = "daqp" if self.s.qp_solver == "hpipm" else self.s.qp_solver  # hpipm's dense fallback
+        return dense_qp(solver, H, g, A, lb, ub, lbA, ubA,
                         iter_limit=DAQP_ITER_LIMIT, eps_abs=PROXSUITE_EPS_ABS)
 
     def _rk4_sensitivities(self, X, U):
