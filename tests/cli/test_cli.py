@@ -70,11 +70,18 @@ def test_bench_json_quick():
         assert b[k] > 0, k
     assert b["compiled"] is True
     m = json.loads(r.stdout)["mpc"]
-    for case in ("rti_N20", "rti_N40", "converged_N20", "converged_N40"):
+    cases = [f"{qp}_{mode}_N{N}" for qp in ("daqp", "hpipm") for mode in ("rti", "converged") for N in (20, 40)]
+    for case in cases + ["hpipm_rti_N20_100Hz"]:
         v = m[case]
         assert 0 < v["solver_step_ms_median"] <= v["solver_step_ms_p95"] <= v["solver_step_ms_max"], case
         assert v["failed_steps"] == 0 and v["real_time_factor"] > 0
-    assert m["rti_N20"]["solver_iterations_mean"] == 1.0
+    assert m["daqp_rti_N20"]["solver_iterations_mean"] == m["hpipm_rti_N20"]["solver_iterations_mean"] == 1.0
+    for mode in ("rti", "converged"):  # the two QP paths track alike (their steps agree to ~1e-9)
+        assert abs(m[f"hpipm_{mode}_N20"]["rms_end_effector_error_m"]
+                   - m[f"daqp_{mode}_N20"]["rms_end_effector_error_m"]) < 1e-8
+    assert m["sensitivities_ms"]["N40"] > m["sensitivities_ms"]["N20"] > 0
+    assert set(m["ratios"]) == {f"{qp}_rti_{k}" for qp in ("daqp", "hpipm")
+                                for k in ("N20_over_sensitivities", "N40_over_N20")}
 
 
 def test_readme_commands_match_ci():

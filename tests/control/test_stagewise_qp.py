@@ -43,10 +43,14 @@ def random_ocp(seed: int = 1, N: int = 5, nx: int = 3, nu: int = 2):
     return o
 
 
-def hpipm_solution(o):
-    """``(U (N, nu), X (N+1, nx))`` of the OCP by HPIPM, ``x_0`` eliminated into stage 0."""
+def hpipm_solution(o, shim: bool = True):
+    """``(U (N, nu), X (N+1, nx))`` of the OCP by HPIPM, ``x_0`` eliminated into stage 0; through
+    the compiled one-call shim, or (``shim=False``) HPIPM's setters called one by one from Python."""
     N, nx, nu = o["N"], o["nx"], o["nu"]
     qp = OcpQP([0] + [nx] * N, [nu] * N + [0], [0] + [1] * N, [nu] * N + [0], [0] + [1] * N, tol=1e-10)
+    assert qp._fast is not None, "the shim compiled"
+    if not shim:
+        qp._fast = None
     for k in range(N + 1):
         Jx, Ju, r = o["Jx"][k], o["Ju"][k], o["r"][k]
         S = Ju.T @ Jx
@@ -96,6 +100,9 @@ def test_hpipm_equals_the_condensed_qp_and_its_active_set_kkt_system():
     o = random_ocp()
     N, nu = o["N"], o["nu"]
     U, X = hpipm_solution(o)
+    U_py, X_py = hpipm_solution(o, shim=False)
+    np.testing.assert_array_equal(U, U_py)  # the same solver on the same data
+    np.testing.assert_array_equal(X, X_py)
     H, g, rows, lo, hi, Xs, c = condensed(o)
     z = dense_qp("daqp", H, g, rows, np.full(N * nu, o["lbu"]), np.full(N * nu, o["ubu"]), lo, hi,
                  iter_limit=1000, eps_abs=1e-12)

@@ -32,14 +32,50 @@ from pathlib import Path
 import numpy as np
 
 from uvms_opt.control.qp import QPError
+from uvms_opt.dynamics.codegen import compiled_c_library
 
 #: HPIPM's ``hpipm_mode``: the interior point's preset (``speed`` takes the fewest safeguards)
 MODES = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}
 #: HPIPM's exit status: 0 solved, 1 iteration limit, 2 minimum step length, 3 NaN
 STATUS = {0: "solved", 1: "iteration limit", 2: "minimum step length", 3: "NaN in the computations"}
 
+#: one C call per solve: every per-stage setter, the interior point, its status and iteration
+#: count, and the solution's getters, through HPIPM's function pointers (instead of ~300
+#: ctypes calls from Python at N = 20: 0.2 ms measured)
+_SHIM = r"""
+typedef void (*stage_set)(int, double *, void *);
+typedef void (*stage_get)(int, void *, double *);
+typedef void (*ipm_solve)(void *, void *, void *, void *);
+typedef void (*ipm_get)(void *, int *);
+
+int uvms_hpipm_solve(int n_set, void **set_fn, const int *set_stage, double **set_ptr, void *qp,
+                     int n_get, void **get_fn, const int *get_stage, double **get_ptr, void *sol,
+                     void *solve, void *arg, void *ws, void *get_status, void *get_iter, int *iter)
+{
+    int i, status = -1;
+    for (i = 0; i < n_set; i++) ((stage_set) set_fn[i])(set_stage[i], set_ptr[i], qp);
+    ((ipm_solve) solve)(qp, sol, arg, ws);
+    ((ipm_get) get_status)(ws, &status);
+    ((ipm_get) get_iter)(ws, iter);
+    for (i = 0; i < n_get; i++) ((stage_get) get_fn[i])(get_stage[i], sol, get_ptr[i]);
+    return status;
+}
+"""
+
 _dp = ctypes.POINTER(ctypes.c_double)
 _ip = ctypes.POINTER(ctypes.c_int)
+
+
+@functools.lru_cache(maxsize=1)
+def shim():
+    """The compiled ``uvms_hpipm_solve`` of :data:`_SHIM` (loaded once; its library links no
+    HPIPM symbol, it calls the pointers it is given), or None without a C compiler."""
+    so, _ = compiled_c_library(_SHIM, "uvms_hpipm_shim")
+    if so is None:
+        return None
+    fn = ctypes.CDLL(str(so)).uvms_hpipm_solve
+    fn.restype = ctypes.c_int
+    return fn
 
 
 @functools.lru_cache(maxsize=1)
@@ -163,6 +199,28 @@ class OcpQP:
                           for k in range(N + 1) if nxs[k]]
         self._status, self._iter = ctypes.c_int(0), ctypes.c_int(0)
         self.status, self.iterations = -1, 0
+        self._fast = self._shim_arguments()
+
+    def _shim_arguments(self):
+        """The arguments of one :data:`_SHIM` call (None without the compiled shim)."""
+        fn = shim()
+        if fn is None:
+            return None
+        vp, lib = ctypes.c_void_p, self._lib
+
+        def address(f):
+            return ctypes.cast(f, vp).value
+
+        def table(rows):
+            n = len(rows)
+            return (ctypes.c_int(n), (vp * n)(*[address(f) for f, _, _ in rows]),
+                    (ctypes.c_int * n)(*[k.value for _, k, _ in rows]),
+                    (ctypes.c_void_p * n)(*[ctypes.cast(p, vp).value for _, _, p in rows]))
+
+        args = (*table(self._setters), self._qp, *table(self._getters), self._sol,
+                vp(address(lib.d_ocp_qp_ipm_solve)), self._arg, self._ws, vp(address(lib.d_ocp_qp_ipm_get_status)),
+                vp(address(lib.d_ocp_qp_ipm_get_iter)), ctypes.byref(self._iter))
+        return fn, args
 
     @staticmethod
     def _stage_size(name: str, k: int, nx, nu, nbx, nbu, ng) -> int:
@@ -189,6 +247,10 @@ class OcpQP:
         lib, qp, sol = self._lib, self._qp, self._sol
         if not self._indices_set:
             self.set_indices()
+        if self._fast is not None:
+            fn, args = self._fast
+            self.status, self.iterations = fn(*args), self._iter.value
+            return self.status == 0
         for fn, k, ptr in self._setters:
             fn(k, ptr, qp)
         lib.d_ocp_qp_ipm_solve(qp, sol, self._arg, self._ws)

@@ -127,6 +127,27 @@ def compile_functions(functions: list[ca.Function], tag: str,
         return _fallback(interpreted, tag, f"{type(e).__name__}: {e}")
 
 
+def compiled_c_library(src: str, tag: str) -> tuple[Path | None, str]:
+    """Compile the hand-written C source ``src`` into a shared library in the cache (or reuse
+    it, verified by its recorded SHA-256, like the generated libraries): ``(path, "")``, or
+    ``(None, reason)`` when there is no compiler or the build fails (logged once per ``tag``,
+    WARNING on the ``"uvms_opt"`` logger); the caller falls back to a Python path."""
+    key = hashlib.sha256((src + platform.machine() + " ".join(_CFLAGS)).encode()).hexdigest()[:20]
+    so = cache_dir() / f"{tag}_{key}.so"
+    try:
+        if so.exists() and _damage(so) is None:
+            return so, ""
+        failed = _build(src, tag, _CFLAGS, so)
+    except OSError as e:
+        failed = f"{type(e).__name__}: {e}"
+    if failed is None:
+        return so, ""
+    if tag not in _warned:
+        _warned.add(tag)
+        _log.warning("%s: C compilation failed, using the slower Python path: %s", tag, failed)
+    return None, failed
+
+
 def _load_error(e: Exception, so: Path) -> str:
     """The reason in casadi.external's error about ``so`` (which lists every folder it
     searched): the dynamic loader's message for the path itself, e.g. ``file too short``."""

@@ -120,42 +120,97 @@ def closed_loop_benchmarks(problem, duration: float = 5.0, progress=None) -> dic
     return out
 
 
-def mpc_benchmarks(problem, horizons=(20, 40), modes=("rti", "converged"), duration: float = 5.0,
-                   progress=None) -> dict:
+def _sensitivity_ms(problem, N: int, repeats: int = 200) -> float:
+    """Median ms of the compiled sensitivities alone at horizon ``N``: the ``4 integrator_steps``
+    evaluations of the mapped ``ode_jac`` (dynamics and their Jacobian) one RK4 linearisation
+    of the horizon needs, the part of an SQP step no QP formulation avoids."""
+    import time as _time
+    from dataclasses import replace
+
+    import numpy as np
+
+    from uvms_opt.control.mpc import MPCController
+    from uvms_opt.control.references import ReferenceTable, WaypointReference
+
+    sc = problem.scenario
+    dt = 1.0 / sc.control_rate
+    ref = WaypointReference(sc.initial_eta, sc.initial_q, sc.waypoints, problem.reference, dt)
+    ctrl = MPCController(problem, problem.model, replace(problem.mpc, horizon=N), dt,
+                         ReferenceTable.from_stepper(ref, 10, dt), current=sc.current)
+    f, evals = ctrl._ode_jac, 4 * problem.mpc.integrator_steps
+    f.inputs[0][:] = np.r_[sc.initial_eta, sc.initial_q, np.zeros(6 + len(sc.initial_q))]
+    times = []
+    for _ in range(repeats):
+        t0 = _time.perf_counter()
+        for _ in range(evals):
+            f.eval()
+        times.append(_time.perf_counter() - t0)
+    return 1e3 * float(np.median(times))
+
+
+#: the MPC configurations timed by :func:`mpc_benchmarks`: (QP, mode, horizon, rate Hz or None)
+MPC_CASES = [(qp, mode, N, None) for qp in ("daqp", "hpipm") for mode in ("rti", "converged") for N in (20, 40)] \
+    + [("hpipm", "rti", 20, 100.0)]
+
+
+def mpc_benchmarks(problem, cases=None, duration: float = 5.0, progress=None) -> dict:
     """MPC solve time per control update (median, p95, max over the run's solves), SQP
-    iterations and the closed-loop real-time factor (no result file) on the problem's
-    scenario, per mode and horizon; the stage functions are compiled before the timing."""
+    iterations, the closed-loop real-time factor (no result file) and the tracking on the
+    problem's scenario for each (QP, mode, horizon, rate) of ``cases`` (default
+    :data:`MPC_CASES`: the condensed daqp and the stage-wise HPIPM path, RTI and converged,
+    N = 20 and 40, and HPIPM's RTI at 100 Hz), the stage functions compiled before the timing;
+    with the compiled sensitivities at N = 20 and 40 (:func:`_sensitivity_ms`) as the
+    reference measured in the same run, and the ratios the MPC targets are stated in."""
     from dataclasses import replace
 
     from uvms_opt.sim.closed_loop import simulate
 
     say = progress or (lambda s: None)
-    out = {"duration_s": duration, "rate_hz": problem.mpc.rate, "step_s": problem.mpc.interval,
-           "qp_solver": problem.mpc.qp_solver}
-    for mode in modes:
-        for N in horizons:
-            say(f"mpc {mode}, horizon {N}")
-            p = replace(problem, mpc=replace(problem.mpc, mode=mode, horizon=N))
-            simulate(p, controller="mpc", duration=0.1)  # compile outside the timing
-            r = simulate(p, controller="mpc", duration=duration)
-            out[f"{mode}_N{N}"] = {k: r[k] for k in ("solver_step_ms_median", "solver_step_ms_p95",
-                                                     "solver_step_ms_max", "solver_iterations_mean",
-                                                     "failed_steps", "real_time_factor",
-                                                     "rms_end_effector_error_m")}
+    out: dict = {"duration_s": duration, "rate_hz": problem.mpc.rate, "step_s": problem.mpc.interval,
+                 "sensitivities_ms": {f"N{N}": _sensitivity_ms(problem, N) for N in (20, 40)}}
+    for qp, mode, N, rate in cases or MPC_CASES:
+        key = f"{qp}_{mode}_N{N}" + (f"_{rate:g}Hz" if rate else "")
+        say(f"mpc {key}")
+        m = replace(problem.mpc, mode=mode, horizon=N, qp_solver=qp)
+        if rate:  # the interval stays the default's (0.05 s): the horizon keeps its length in time
+            m = replace(m, rate=rate, step=problem.mpc.interval)
+        p = replace(problem, mpc=m)
+        simulate(p, controller="mpc", duration=0.1)  # compile outside the timing
+        r = simulate(p, controller="mpc", duration=duration)
+        out[key] = {k: r[k] for k in ("solver_step_ms_median", "solver_step_ms_p95", "solver_step_ms_max",
+                                      "solver_iterations_mean", "failed_steps", "real_time_factor",
+                                      "rms_end_effector_error_m")}
+    ratios = {}
+    sens = out["sensitivities_ms"]["N20"]
+    for qp in ("daqp", "hpipm"):
+        a, b = out.get(f"{qp}_rti_N20"), out.get(f"{qp}_rti_N40")
+        if a:
+            ratios[f"{qp}_rti_N20_over_sensitivities"] = a["solver_step_ms_median"] / sens
+        if a and b:
+            ratios[f"{qp}_rti_N40_over_N20"] = b["solver_step_ms_median"] / a["solver_step_ms_median"]
+    out["ratios"] = ratios
     return out
 
 
 def format_mpc_benchmarks(r: dict) -> str:
-    lines = [f"MPC on the default scenario ({r['duration_s']:g} s, {r['rate_hz']:g} Hz, step {r['step_s']:g} s, "
-             f"QP {r['qp_solver']}): solve time per update"]
-    lines.append(f"  {'mode':<10} {'N':>3}  {'median ms':>9}  {'p95 ms':>7}  {'max ms':>7}  {'SQP it':>6}  "
-                 f"{'failed':>6}  {'RTF':>5}  {'EE RMS mm':>9}")
+    sens = r["sensitivities_ms"]
+    lines = [f"MPC on the default scenario ({r['duration_s']:g} s, {r['rate_hz']:g} Hz unless stated, interval "
+             f"{r['step_s']:g} s): solve time per update; compiled sensitivities alone "
+             f"{sens['N20']:.2f} ms at N = 20, {sens['N40']:.2f} ms at N = 40"]
+    lines.append(f"  {'QP':<6} {'mode':<10} {'N':>3} {'rate':>6}  {'median ms':>9}  {'p95 ms':>7}  {'max ms':>7}  "
+                 f"{'SQP it':>6}  {'failed':>6}  {'RTF':>5}  {'EE RMS mm':>9}")
     for k, v in r.items():
-        if isinstance(v, dict):
-            mode, N = k.rsplit("_N", 1)
-            lines.append(f"  {mode:<10} {N:>3}  {v['solver_step_ms_median']:9.2f}  {v['solver_step_ms_p95']:7.2f}  "
-                         f"{v['solver_step_ms_max']:7.2f}  {v['solver_iterations_mean']:6.2f}  {v['failed_steps']:6d}  "
-                         f"{v['real_time_factor']:5.1f}  {1e3 * v['rms_end_effector_error_m']:9.2f}")
+        if not isinstance(v, dict) or "solver_step_ms_median" not in v:
+            continue
+        parts = k.split("_")
+        qp, mode, N = parts[0], parts[1], parts[2][1:]
+        rate = parts[3] if len(parts) > 3 else f"{r['rate_hz']:g}Hz"
+        lines.append(f"  {qp:<6} {mode:<10} {N:>3} {rate:>6}  {v['solver_step_ms_median']:9.2f}  "
+                     f"{v['solver_step_ms_p95']:7.2f}  {v['solver_step_ms_max']:7.2f}  "
+                     f"{v['solver_iterations_mean']:6.2f}  {v['failed_steps']:6d}  {v['real_time_factor']:5.1f}  "
+                     f"{1e3 * v['rms_end_effector_error_m']:9.2f}")
+    for k, v in r.get("ratios", {}).items():
+        lines.append(f"  {k}: {v:.2f}")
     return "\n".join(lines)
 
 
