@@ -292,3 +292,16 @@ def test_compiled_and_interpreted_stagewise_data_agree(problem):
     assert abs(sa.cost - sb.cost) < 1e-10 * (1 + sa.cost)
     assert np.abs(sa.gap - sb.gap).max() < 1e-10
     assert np.abs(sa.dU - sb.dU).max() < 1e-8 * (1 + np.abs(sa.dU).max())
+
+
+def test_at_100_hz_the_stagewise_mpc_tracks_better_than_at_20_hz(problem):
+    """``[mpc] rate = 100`` (interval 0.01 s, N = 20) on the default scenario: every update
+    solved, no command out of bounds, and the end effector tracked more closely than at the
+    default 20 Hz (its real-time factor is a benchmark figure: ``uvms-opt bench``)."""
+    runs = {rate: simulate(dc.replace(problem, mpc=dc.replace(problem.mpc, qp_solver="hpipm", rate=rate)),
+                           controller="mpc", duration=2.0) for rate in (20.0, 100.0)}
+    fast, slow = runs[100.0], runs[20.0]
+    assert fast["status"] == "finished" and fast["failed_steps"] == 0 and fast["command_bound_violation"] <= 1e-9
+    assert fast["solver_steps"] == 200 and fast["mpc_step_s"] == 0.01
+    assert fast["rms_end_effector_error_m"] < slow["rms_end_effector_error_m"]
+    assert fast["max_end_effector_error_m"] < slow["max_end_effector_error_m"]

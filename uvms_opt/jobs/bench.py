@@ -172,14 +172,14 @@ def mpc_benchmarks(problem, cases=None, duration: float = 5.0, progress=None) ->
         key = f"{qp}_{mode}_N{N}" + (f"_{rate:g}Hz" if rate else "")
         say(f"mpc {key}")
         m = replace(problem.mpc, mode=mode, horizon=N, qp_solver=qp)
-        if rate:  # the interval stays the default's (0.05 s): the horizon keeps its length in time
-            m = replace(m, rate=rate, step=problem.mpc.interval)
+        if rate:  # as `[mpc] rate = 100` in a problem file: the interval follows (1 / rate)
+            m = replace(m, rate=rate)
         p = replace(problem, mpc=m)
         simulate(p, controller="mpc", duration=0.1)  # compile outside the timing
         r = simulate(p, controller="mpc", duration=duration)
         out[key] = {k: r[k] for k in ("solver_step_ms_median", "solver_step_ms_p95", "solver_step_ms_max",
                                       "solver_iterations_mean", "failed_steps", "real_time_factor",
-                                      "rms_end_effector_error_m")}
+                                      "rms_end_effector_error_m", "mpc_step_s")}
     ratios = {}
     sens = out["sensitivities_ms"]["N20"]
     for qp in ("daqp", "hpipm"):
