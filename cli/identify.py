@@ -5,8 +5,9 @@ Both write one text file (``--out``), checked and locked before any work, as the
 commands do (:mod:`uvms_opt.cli.robot`).  ``identify`` writes each changed ``[vehicle]`` key on
 its own line with a comment naming, per value, the estimate, its standard error and the source
 runs (or that the value was kept, and why); the rest of the file is kept word for word
-(:func:`uvms_opt.jobs.overrides.with_settings`; a link's ``drag_coefficient`` and its joint's
-``damping`` and ``armature`` by :func:`uvms_opt.identify.parameters.set_link_value`).  Thruster
+(:func:`uvms_opt.jobs.overrides.with_settings`; a link's ``drag_coefficient`` and
+``added_mass_scale`` and its joint's ``damping`` and ``armature`` by
+:func:`uvms_opt.identify.parameters.set_link_value`).  Thruster
 gains have no field in the problem format: they are printed, not written.  Runs are simulation
 run files, or with ``--mapping`` ROS 2 bags (:mod:`uvms_opt.identify.bag`).
 """
@@ -120,7 +121,8 @@ def cmd_excite(args) -> int:
 def add_identify_parser(sub) -> None:
     """Register ``identify`` and ``excite`` on the sub-parsers ``sub`` of ``uvms-opt``."""
     i = sub.add_parser("identify", help="estimate the vehicle's added mass, damping, restoring terms, the links' drag "
-                                        "coefficients, the joints' friction and armature (and thruster gains) from "
+                                        "coefficients and added-mass factors, the joints' friction and armature "
+                                        "(and thruster gains) from "
                                         "logged runs; write them into a new problem file")
     i.add_argument("problem", help="problem file or shipped problem name (the logged robot, the prior values)")
     i.add_argument("runs", nargs="+", metavar="RUN", help="simulation runs (uvms-opt simulate --out), or with "
@@ -131,7 +133,9 @@ def add_identify_parser(sub) -> None:
     i.add_argument("--params", default="vehicle", metavar="LIST",
                    help="comma-separated parameters or groups: vehicle (default), added_mass, linear_damping, "
                         "quadratic_damping, restoring, thruster_gain, arm (link_drag, joint_damping, armature: from "
-                        "the logged joint torques), or names like added_mass.surge, link_drag.<link>")
+                        "the logged joint torques), link_added_mass (each link's added_mass_scale, also from the "
+                        "joint torques), or names like added_mass.surge, link_drag.<link>, "
+                        "link_added_mass.<link>")
     i.add_argument("--copies", type=int, default=2, help="noisier copies of the runs for the noise correction "
                    "(0: none; default 2)")
     i.add_argument("--out", required=True, metavar="NEW.toml", help="the problem file to write (a new file)")

@@ -22,6 +22,7 @@ BASE_NAME = "bluerov2_heavy_alpha5"
 BASE = (PROBLEMS_DIR / f"{BASE_NAME}.toml").read_text()
 HUGE = "1" + "0" * 400  # a TOML integer too large for a float
 DH1 = "dh = { a = 0.02, alpha = 1.5707963267948966, d = 0.0462, theta_offset = 3.141592653589793 }"  # link 1
+L0_VOLUME = "displaced_volume = 1.8e-5"  # link 1 (links[0])
 
 
 # --------------------------------------------------------------------------- file makers
@@ -85,6 +86,7 @@ L1_JOINT = "cylinder holds 0.182 L\njoint = { lower = 0.0, upper = 3.49"
 TASK = 'task = ["x", "y", "z", "wx"]'
 DRAG = 'drag_model = "lumped"'
 EE_COMMENT = "# [manipulator.end_effector] omitted: tool frame = DH frame {4}."
+DAMPING_ERROR = "damping_error = -0.2"  # [scenario]
 
 
 def _no_links(doc):
@@ -157,6 +159,14 @@ CASES = [
     # non-finite and out-of-range numbers
     pytest.param(sub(("current = [0.0, 0.0, 0.0]", "current = [0.0, nan, 0.0]")), "environment.current",
                  "must be finite", id="nan-in-vector"),
+    pytest.param(sub((DAMPING_ERROR, DAMPING_ERROR + "\nmass_error = 1.0")), "scenario.mass_error",
+                 "must be a fraction in (-1, 1), got 1", id="mass-error-one"),
+    pytest.param(sub((DAMPING_ERROR, DAMPING_ERROR + "\nmass_error = -1.5")), "scenario.mass_error",
+                 "must be a fraction in (-1, 1), got -1.5", id="mass-error-below"),
+    pytest.param(sub((DAMPING_ERROR, DAMPING_ERROR + '\nmass_error = "5 %"')), "scenario.mass_error",
+                 "expected a number, got string", id="mass-error-string"),
+    pytest.param(sub((DAMPING_ERROR, DAMPING_ERROR + "\nmass_error = nan")), "scenario.mass_error",
+                 "must be finite", id="mass-error-nan"),
     pytest.param(sub(("center_of_buoyancy = [0.0, 0.0, -0.01]", "center_of_buoyancy = [0.0, 0.0, -inf]")),
                  "vehicle.center_of_buoyancy", "must be finite", id="inf-in-vector"),
     pytest.param(sub(("water_density = 1000.0", "water_density = nan")), "environment.water_density",
@@ -195,6 +205,14 @@ CASES = [
                  "manipulator.links[0].joint.type", "continuous", id="unknown-joint-type"),
     pytest.param(sub(("joint = { lower = -3.05,", 'joint = { type = "continuous", lower = -3.05,')),
                  "manipulator.links[0].joint.lower", "no position limits", id="continuous-with-limits"),
+    pytest.param(sub((L0_VOLUME, L0_VOLUME + "\nadded_mass_scale = 0.0")), "manipulator.links[0].added_mass_scale",
+                 "must be positive, got 0", id="link-added-mass-scale-zero"),
+    pytest.param(sub((L0_VOLUME, L0_VOLUME + "\nadded_mass_scale = -0.5")), "manipulator.links[0].added_mass_scale",
+                 "must be positive, got -0.5", id="link-added-mass-scale-negative"),
+    pytest.param(sub((L0_VOLUME, L0_VOLUME + '\nadded_mass_scale = "1.3"')), "manipulator.links[0].added_mass_scale",
+                 "expected a number, got string", id="link-added-mass-scale-string"),
+    pytest.param(sub((L0_VOLUME, L0_VOLUME + "\nadded_mass_scale = inf")), "manipulator.links[0].added_mass_scale",
+                 "must be finite", id="link-added-mass-scale-inf"),
 ]
 
 
@@ -244,8 +262,20 @@ def test_serialiser_round_trip(tmp_path, name):
     pytest.param(sub((DH1, "axis = [0.0, 0.0, 2.0]"),
                      ("joint = { lower = -3.05,", 'joint = { type = "prismatic", lower = -3.05,')), id="prismatic"),
     pytest.param(sub(("joint = { lower = -3.05, upper = 3.05,", 'joint = { type = "continuous",')), id="continuous"),
+    pytest.param(sub((DAMPING_ERROR, DAMPING_ERROR + "\nmass_error = -0.05")), id="mass-error"),
 ])
 def test_valid_variant_loads(tmp_path, make):
     path = tmp_path / "problem.toml"
     path.write_text(make())
     assert uvms_opt.load_problem(path).n_joints == 4
+
+
+def test_mass_error_is_read(tmp_path):
+    """``[scenario] mass_error`` reaches the scenario and, as ``1 + e``, the sweep's default
+    constant ``mass_scale``; absent, it is 0."""
+    path = tmp_path / "problem.toml"
+    path.write_text(sub((DAMPING_ERROR, DAMPING_ERROR + "\nmass_error = -0.05"))())
+    p = uvms_opt.load_problem(path)
+    assert p.scenario.mass_error == -0.05 and p.model.mass_scale == 1.0  # the controller's model: nominal
+    assert (p.sweep.mass_scale.kind, p.sweep.mass_scale.low, p.sweep.mass_scale.high) == ("constant", 0.95, 0.95)
+    assert uvms_opt.load_problem(PROBLEMS_DIR / f"{BASE_NAME}.toml").scenario.mass_error == 0.0

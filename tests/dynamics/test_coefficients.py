@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import raw_problem
+from conftest import random_state, raw_problem
 
 from uvms_opt.config.problem import parse_problem
 
@@ -117,6 +117,75 @@ def test_link_axial_added_mass(k):
     a = np.r_[e, np.zeros(3 + len(Q0))]
     diff = _inertial(_model(heavier), a) - _inertial(m, a)
     np.testing.assert_allclose(diff[:3] @ e, 1.1 * dm, rtol=1e-12)
+
+
+def _link_normal_in_body(m, k):
+    """A unit vector normal to link k's cylinder axis, in the body frame at ``Q0``."""
+    e = _link_axis_in_body(m, k)
+    n = np.cross(e, [0.0, 0.0, 1.0] if abs(e[2]) < 0.9 else [1.0, 0.0, 0.0])
+    return n / np.linalg.norm(n)
+
+
+@pytest.mark.parametrize("k", [1, 3])
+@pytest.mark.parametrize("s", [1.3, 0.4])
+def test_link_added_mass_scale_by_hand(k, s):
+    """``added_mass_scale = s`` on link k scales its whole added-mass tensor: a link accelerated
+    along its cylinder axis (the vehicle accelerating, the arm locked) needs ``(s - 1)`` times
+    the axial added mass ``0.1 m_k`` more force along the axis, accelerated across it ``(s - 1)``
+    times the transverse ``pi rho r^2 L`` more (Sec. 2.2 of the paper, with the file's mass,
+    radius and length), and nothing off those directions."""
+    lk = RAW["manipulator"]["links"][k]
+    r, length = lk["cylinder"]["radius"], lk["cylinder"]["length"]
+
+    def scaled(raw):
+        raw["manipulator"]["links"][k]["added_mass_scale"] = s
+    m, ms = _model(), _model(scaled)
+    assert ms.problem.manipulator.links[k].added_mass_scale == s
+    for direction, added in ((_link_axis_in_body(m, k), 0.1 * lk["mass"]),
+                             (_link_normal_in_body(m, k), math.pi * RHO * r**2 * length)):
+        a = np.r_[direction, np.zeros(3 + len(Q0))]
+        diff = _inertial(ms, a) - _inertial(m, a)
+        np.testing.assert_allclose(diff[:3], (s - 1) * added * direction, rtol=1e-12, atol=1e-14)
+
+
+def test_link_added_mass_scale_is_affine_and_composes():
+    """The mass matrix and the inverse dynamics are affine in a link's ``added_mass_scale``
+    (``M(2) - M(1) = M(1) - M(0)``, the scale 0 set past the parser's > 0 check), the link's
+    added mass is exactly ``s`` times the file's, and a plant's model-wide factor multiplies it
+    (``UVMSModel(p, ka)``: ``ka s``); the other links' added mass and every rigid-body inertia
+    stay."""
+    import dataclasses
+
+    from uvms_opt.dynamics.model import UVMSModel
+
+    base = parse_problem(copy.deepcopy(RAW), file=f"{NAME}(coefficients)")
+    k = 1
+
+    def with_scale(s):
+        man = base.manipulator
+        links = list(man.links)
+        links[k] = dataclasses.replace(links[k], added_mass_scale=s)
+        return dataclasses.replace(base, manipulator=dataclasses.replace(man, links=tuple(links)))
+    M = {s: UVMSModel(with_scale(s)).mass_matrix(Q0) for s in (0.0, 0.5, 1.0, 1.5, 2.0)}
+    scale = np.abs(M[1.0]).max()
+    assert np.abs(M[2.0] - M[1.0] - (M[1.0] - M[0.0])).max() <= 1e-12 * scale
+    assert np.abs(M[1.5] - M[1.0] - (M[1.0] - M[0.5])).max() <= 1e-12 * scale
+    assert np.abs(M[2.0] - M[1.0]).max() > 1e-3 * scale  # the link's added mass is not negligible
+    # the inverse dynamics too (Munk terms v_r x* (I_a v_r) included): what identification needs
+    rng = np.random.default_rng(4)
+    models = {s: UVMSModel(with_scale(s)) for s in (0.0, 1.0, 2.0)}
+    for _ in range(3):
+        q, eta, zeta, zeta_dot = random_state(rng, len(Q0))
+        Vc = rng.uniform(-0.3, 0.3, 3)
+        tau = {s: m.inverse_dynamics(q, eta, zeta, zeta_dot, current=Vc) for s, m in models.items()}
+        assert np.abs(tau[2.0] - tau[1.0] - (tau[1.0] - tau[0.0])).max() <= 1e-12 * np.abs(tau[1.0]).max()
+        assert np.abs(tau[2.0] - tau[1.0]).max() > 1e-6 * np.abs(tau[1.0]).max()
+    nominal = UVMSModel(base)
+    for ka, s in ((1.0, 1.3), (0.8, 1.3), (1.25, 0.5)):
+        m = UVMSModel(with_scale(s), added_mass_scale=ka)
+        for j, (lc, lc0) in enumerate(zip(m.links, nominal.links)):
+            np.testing.assert_allclose(lc.I_a, ka * (s if j == k else 1.0) * lc0.I_a, rtol=1e-15, atol=0)
+            np.testing.assert_array_equal(lc.I_rb, lc0.I_rb)
 
 
 @pytest.mark.parametrize("k", [1, 3])

@@ -72,6 +72,8 @@ class Scenario:
     vortex_shedding: bool = False  #: oscillating lift on the links (Table 1), plant only
     added_mass_error: float = 0.0  #: plant added mass = (1 + e) x nominal, e in (-1, 1)
     damping_error: float = 0.0  #: plant damping = (1 + e) x nominal
+    #: plant vehicle and link masses and inertias = (1 + e) x nominal (not volumes, added mass, centres)
+    mass_error: float = 0.0
     seed: int = 0
     #: (6,) start pose, NED m / zyx rad
     initial_eta: np.ndarray = field(default_factory=zeros_factory(6), metadata={TOML_KEY: "initial.eta"})
@@ -244,7 +246,7 @@ def parse_scenario(t: Table, links: Sequence[Link], n_thrusters: int,
     kw["current_period"] = t.number("current_period", d("current_period"), positive=True)
     kw["sigma_c"] = t.array("sigma_c", (6,), d("sigma_c"))
     kw["vortex_shedding"] = t.boolean("vortex_shedding", d("vortex_shedding"))
-    for k in ("added_mass_error", "damping_error"):
+    for k in ("added_mass_error", "damping_error", "mass_error"):
         e = kw[k] = t.number(k, d(k))
         if not -1.0 < e < 1.0:
             t.fail(k, f"must be a fraction in (-1, 1), got {e:g}")

@@ -8,7 +8,9 @@ Each quantity is a constant (a plain number) or a distribution table
 Sampling is reproducible per sample: sample ``index`` of a campaign with ``seed`` uses its own
 generator ``np.random.default_rng([seed, index])`` and draws the same count of numbers in the
 same order whatever the distributions, so a sample's inputs depend on ``(seed, index)`` only,
-never on which worker runs it or on what ran before.
+never on which worker runs it or on what ran before.  A quantity added later (``mass_scale``)
+draws its number after all the others, so the other inputs of an existing campaign's samples
+are unchanged by it.
 """
 from __future__ import annotations
 
@@ -74,6 +76,8 @@ class SweepSettings:
     current_direction: Distribution = Distribution.constant(0.0)
     added_mass_scale: Distribution = Distribution.constant(1.0)  #: plant added mass = scale x model, in (0, 2)
     damping_scale: Distribution = Distribution.constant(1.0)  #: plant damping = scale x model, in (0, 2)
+    #: plant vehicle and link masses and inertias = scale x model, in (0, 2)
+    mass_scale: Distribution = Distribution.constant(1.0)
     payload_mass: Distribution = Distribution.constant(0.0)  #: kg at the end-effector point, plant only
     payload_volume: Distribution = Distribution.constant(0.0)  #: m^3 displaced by the payload
     thruster_failure_probability: float = 0.0  #: each thruster fails independently with this probability
@@ -87,6 +91,7 @@ _RANGES = {
     "current_direction": ("rad", -math.inf, math.inf, False),
     "added_mass_scale": ("", 0.0, 2.0, True),
     "damping_scale": ("", 0.0, 2.0, True),
+    "mass_scale": ("", 0.0, 2.0, True),
     "payload_mass": ("kg", 0.0, math.inf, False),
     "payload_volume": ("m^3", 0.0, math.inf, False),
     "thruster_failure_time": ("s", 0.0, math.inf, False),
@@ -135,7 +140,8 @@ def _distribution(t: Table, key: str, default: Distribution) -> Distribution:
 
 def parse_sweep(t: Table, scenario: Scenario) -> SweepSettings:
     """Read ``[sweep]``; constants default to the scenario's values (horizontal current speed
-    and heading, ``1 + added_mass_error``, ``1 + damping_error``, its payload, its duration)."""
+    and heading, ``1 + added_mass_error``, ``1 + damping_error``, ``1 + mass_error``, its payload,
+    its duration)."""
     d = partial(field_default, SweepSettings)
     cur = np.asarray(scenario.current, float)
     pl = scenario.payload or Payload()
@@ -148,6 +154,7 @@ def parse_sweep(t: Table, scenario: Scenario) -> SweepSettings:
     kw["current_direction"] = _distribution(t, "current_direction", const(float(np.arctan2(cur[1], cur[0]))))
     kw["added_mass_scale"] = _distribution(t, "added_mass_scale", const(1.0 + scenario.added_mass_error))
     kw["damping_scale"] = _distribution(t, "damping_scale", const(1.0 + scenario.damping_error))
+    kw["mass_scale"] = _distribution(t, "mass_scale", const(1.0 + scenario.mass_error))
     kw["payload_mass"] = _distribution(t, "payload_mass", const(pl.mass))
     kw["payload_volume"] = _distribution(t, "payload_volume", const(pl.volume))
     p = t.number("thruster_failure_probability", d("thruster_failure_probability"))
@@ -167,6 +174,8 @@ def draw_sample(settings: SweepSettings, seed: int, index: int, n_thrusters: int
     rng = np.random.default_rng([seed, index])
     sim_seed = int(rng.integers(0, 2**63 - 1))
     u = rng.random(6 + 2 * n_thrusters).tolist()  # fixed count: the stream layout never depends on the values
+    # drawn after the numbers above (it came later): earlier campaigns' other inputs stay the same
+    u_mass = float(rng.random())
     s = settings
     fails, times = [], []
     for k in range(n_thrusters):
@@ -181,6 +190,7 @@ def draw_sample(settings: SweepSettings, seed: int, index: int, n_thrusters: int
         "current_direction_rad": s.current_direction.draw(u[1]),
         "added_mass_scale": s.added_mass_scale.draw(u[2]),
         "damping_scale": s.damping_scale.draw(u[3]),
+        "mass_scale": s.mass_scale.draw(u_mass),
         "payload_mass_kg": s.payload_mass.draw(u[4]),
         "payload_volume_m3": s.payload_volume.draw(u[5]),
         "failed_thrusters": fails,

@@ -2,11 +2,11 @@
 and ``[[thrusters]]``, as frozen dataclasses, and their parsers.
 
 Each parser reads one table through a :class:`~uvms_opt.config.table.Table` and checks the
-physics as well as the form: positive masses and volumes, symmetric positive-definite
-inertias satisfying the triangle inequality, positive semi-definite added mass and damping,
-nonzero directions, ordered limits, unique names.  Optional keys take their defaults from
-the dataclass fields.  Frames: earth NED, vehicle body FRD with origin CO, link k in DH
-frame {k} (standard Spong convention) or, for a general joint (``origin`` and ``axis``, URDF
+physics as well as the form: positive masses, volumes and added-mass factors, symmetric
+positive-definite inertias satisfying the triangle inequality, positive semi-definite added
+mass and damping, nonzero directions, ordered limits, unique names.  Optional keys take their
+defaults from the dataclass fields.  Frames: earth NED, vehicle body FRD with origin CO, link k
+in DH frame {k} (standard Spong convention) or, for a general joint (``origin`` and ``axis``, URDF
 conventions), in its joint frame (``problems/README.md``).  Both forms are converted to one
 :class:`JointPlacement`, which is all the model reads.
 """
@@ -168,6 +168,8 @@ class Link:
     axial_drag_coefficient: float = field(default=DEFAULT_AXIAL_DRAG_COEFFICIENT, kw_only=True)
     #: (3,) linear D_S along the cylinder axes [axial, normal, normal], N s/m
     skin_friction: np.ndarray = field(default_factory=zeros_factory(3), kw_only=True)
+    #: factor (> 0, 1) on the whole added-mass tensor of the link's cylinder (paper, Sec. 2.2)
+    added_mass_scale: float = field(default=1.0, kw_only=True)
     joint: Joint = field(kw_only=True)
     #: the DH row, when the file gave one (the file's ``dh`` is documented with ``placement``)
     dh: DH | None = field(default=None, kw_only=True, metadata={TOML_KEY: "dh"})
@@ -345,6 +347,7 @@ def _link(t: Table, index: int) -> Link:
               axial_drag_coefficient=t.number("axial_drag_coefficient", field_default(Link, "axial_drag_coefficient"),
                                               nonneg=True),
               skin_friction=t.vector("skin_friction", 3, field_default(Link, "skin_friction"), nonneg=True),
+              added_mass_scale=t.number("added_mass_scale", field_default(Link, "added_mass_scale"), positive=True),
               joint=joint, dh=dh)
     t.finish()
     return lk

@@ -38,15 +38,22 @@ class LinkConst:
     drag: tuple  # DragPoint list
 
 
-def link_constants(lk, env, man, added_mass_scale: float, damping_scale: float) -> LinkConst:
+def link_constants(lk, env, man, added_mass_scale: float, damping_scale: float,
+                   mass_scale: float = 1.0) -> LinkConst:
     """The constants of one ``[[manipulator.links]]`` entry ``lk``, in the water of ``env`` when
     ``env.hydrodynamics`` (added mass of its cylinder, drag points of ``man.drag_model``), with
-    the added mass and every damping coefficient scaled.
+    the added mass and every damping coefficient scaled, and the link's mass and inertia
+    times ``mass_scale`` (its added mass, whose axial term is 10 % of the link's mass, stays
+    that of the nominal mass).
 
     The motion subspace: the joint moves the frame after ``Motion`` with twist ``[0; a]``
     (revolute, axis ``a`` through its origin) or ``[a; 0]`` (prismatic); seen in the link
     frame, displaced by ``(R_post, p_post)``, that is ``[R_post^T (a x p_post); R_post^T a]``
     or ``[R_post^T a; 0]``.
+
+    The added-mass tensor (6, 6, about the link frame origin, link axes) is the cylinder's
+    (:func:`~uvms_opt.dynamics.hydro.cylinder_added_mass`) times ``added_mass_scale *
+    lk.added_mass_scale``: the model's factor times the link's own (``problems/README.md``).
     """
     pl = lk.placement
     axis = np.asarray(pl.axis, float)
@@ -57,19 +64,22 @@ def link_constants(lk, env, man, added_mass_scale: float, damping_scale: float) 
         S = np.concatenate([R_post.T @ axis, np.zeros(3)])
     else:
         S = np.concatenate([R_post.T @ np.cross(axis, p_post), R_post.T @ axis])
-    I_rb = sp.rigid_inertia(NUMPY, lk.mass, lk.center_of_mass, lk.inertia)
+    mass = mass_scale * lk.mass
+    I_rb = sp.rigid_inertia(NUMPY, mass, lk.center_of_mass, mass_scale * np.asarray(lk.inertia))
     wet, rho = bool(env.hydrodynamics), env.water_density
     if wet:
         cyl = lk.cylinder
         Ic = hydro.cylinder_added_mass(lk.mass, rho, cyl.radius, cyl.length)
-        I_a = added_mass_scale * sp.transport_inertia(NUMPY, Ic, sp.rotation_from_axis(cyl.axis), cyl.center)
+        # the model-wide factor (a perturbed plant) composes with the file's per-link factor
+        k_a = added_mass_scale * lk.added_mass_scale
+        I_a = k_a * sp.transport_inertia(NUMPY, Ic, sp.rotation_from_axis(cyl.axis), cyl.center)
         drag = tuple(hydro.drag_points(lk, rho, env.kinematic_viscosity, man.drag_model, man.strip_points,
                                        scale=damping_scale))
     else:
         I_a, drag = np.zeros((6, 6)), ()
     return LinkConst(prismatic, axis, R_pre, p_pre, R_post, p_post, float(pl.offset), S, I_rb, 0.5 * (I_a + I_a.T),
                      np.asarray(lk.center_of_mass, float), np.asarray(lk.center_of_buoyancy, float),
-                     lk.mass, rho * lk.displaced_volume if wet else 0.0, drag)
+                     mass, rho * lk.displaced_volume if wet else 0.0, drag)
 
 
 def with_payload(lc: LinkConst, mass: float, buoyancy_mass: float, point: np.ndarray) -> LinkConst:

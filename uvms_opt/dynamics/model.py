@@ -68,17 +68,18 @@ class UVMSModel:
     """
 
     def __init__(self, problem, added_mass_scale: float = 1.0, damping_scale: float = 1.0,
-                 abs_eps: float = 0.0, payload=None):
+                 abs_eps: float = 0.0, payload=None, *, mass_scale: float = 1.0):
         """``added_mass_scale`` and ``damping_scale`` multiply every added-mass and every
-        damping/drag coefficient (vehicle and links): a perturbed plant for mismatch studies.
+        damping/drag coefficient (vehicle and links), ``mass_scale`` the vehicle's and every
+        link's rigid-body mass and inertia (not their displaced volumes, added mass or centres):
+        a perturbed plant for mismatch studies.
         ``abs_eps`` > 0 replaces ``|v|`` in the quadratic damping and drag by
         ``sqrt(v^2 + eps^2) - eps`` (m/s, rad/s): a twice-differentiable model for optimizers.
         ``payload`` (a :class:`uvms_opt.config.scenario.Payload`, optional): a point mass with a
         displaced volume rigidly attached at the end-effector point (see :func:`with_payload`)."""
-        self.problem = problem
-        self.payload = payload
-        self.abs_eps = float(abs_eps)
-        self.added_mass_scale, self.damping_scale = float(added_mass_scale), float(damping_scale)
+        self.problem, self.payload, self.abs_eps = problem, payload, float(abs_eps)
+        self.added_mass_scale, self.damping_scale = ka, kd = float(added_mass_scale), float(damping_scale)
+        self.mass_scale = km = float(mass_scale)
         env, veh, man = problem.environment, problem.vehicle, problem.manipulator
         self.n_joints = len(man.links)
         self.nv = 6 + self.n_joints
@@ -87,12 +88,11 @@ class UVMSModel:
         rho, self.gravity = env.water_density, env.gravity
         self.current = np.asarray(env.current, float) if wet else np.zeros(3)
         # vehicle
-        self.vehicle_I_rb = sp.rigid_inertia(NUMPY, veh.mass, veh.center_of_gravity, veh.inertia)
-        ka, kd = self.added_mass_scale, self.damping_scale
+        self.vehicle_mass = km * veh.mass
+        self.vehicle_I_rb = sp.rigid_inertia(NUMPY, self.vehicle_mass, veh.center_of_gravity, km * veh.inertia)
         self.vehicle_I_a = ka * veh.added_mass if wet else np.zeros((6, 6))
         self.vehicle_D_lin = kd * veh.linear_damping if wet else np.zeros((6, 6))
         self.vehicle_D_quad = kd * veh.quadratic_damping if wet else np.zeros(6)
-        self.vehicle_mass = veh.mass
         self.vehicle_cog = np.asarray(veh.center_of_gravity, float)
         self.vehicle_cob = np.asarray(veh.center_of_buoyancy, float)
         self.vehicle_buoyancy_mass = rho * veh.displaced_volume if wet else 0.0
@@ -101,7 +101,7 @@ class UVMSModel:
         self.base_p = np.asarray(man.base.position, float)
         self.ee_R = sp.rpy_matrix(NUMPY, *man.end_effector.rpy)
         self.ee_p = np.asarray(man.end_effector.position, float)
-        links = [link_constants(lk, env, man, ka, kd) for lk in man.links]
+        links = [link_constants(lk, env, man, ka, kd, km) for lk in man.links]
         if payload is not None:
             links[-1] = with_payload(links[-1], payload.mass, rho * payload.volume if wet else 0.0, self.ee_p)
         self.links = tuple(links)
@@ -111,21 +111,23 @@ class UVMSModel:
         self.task_rows = [("x", "y", "z", "wx", "wy", "wz").index(t) for t in man.task]
 
     # ------------------------------------------------------------------ variants
-    def perturbed(self, added_mass_scale: float, damping_scale: float, payload=None) -> UVMSModel:
-        """The same problem with scaled added mass and damping and an optional end-effector
-        payload (see ``__init__``): a plant that differs from the controller's model."""
-        return UVMSModel(self.problem, added_mass_scale, damping_scale, self.abs_eps, payload)
+    def perturbed(self, added_mass_scale: float = 1.0, damping_scale: float = 1.0, payload=None, *,
+                  mass_scale: float = 1.0) -> UVMSModel:
+        """The same problem with scaled added mass, damping and rigid-body masses and an optional
+        end-effector payload (see ``__init__``): a plant that differs from the controller's model."""
+        return UVMSModel(self.problem, added_mass_scale, damping_scale, self.abs_eps, payload, mass_scale=mass_scale)
 
     def smoothed(self, abs_eps: float) -> UVMSModel:
         """The same model with ``|v|`` smoothed (see ``__init__``), for optimizers."""
-        return UVMSModel(self.problem, self.added_mass_scale, self.damping_scale, abs_eps, self.payload)
+        return UVMSModel(self.problem, self.added_mass_scale, self.damping_scale, abs_eps, self.payload,
+                         mass_scale=self.mass_scale)
 
     def dry(self) -> UVMSModel:
         """The same system with every water effect off (no added mass, damping, drag,
-        buoyancy or current): the rigid multibody system Pinocchio computes."""
+        buoyancy or current), its masses scaled alike: the rigid multibody system Pinocchio computes."""
         p = self.problem
         env = dataclasses.replace(p.environment, hydrodynamics=False, current=np.zeros(3))
-        return UVMSModel(dataclasses.replace(p, environment=env), payload=self.payload)
+        return UVMSModel(dataclasses.replace(p, environment=env), payload=self.payload, mass_scale=self.mass_scale)
 
     # ------------------------------------------------------------------ helpers
     def _current(self, current):

@@ -29,17 +29,21 @@ Arm parameters, per link ``k`` (named by the link), each a field of its ``[[mani
 * ``joint_damping.<link>``: the viscous friction of its joint ``joint.damping`` (N m s/rad or
   N s/m), >= 0;
 * ``armature.<link>``: the rotor inertia reflected through the joint's gear ``joint.armature``
-  (kg m^2 or kg), >= 0.
+  (kg m^2 or kg), >= 0;
+* ``link_added_mass.<link>``: the factor ``added_mass_scale`` (1) on the whole added-mass
+  tensor of the link's cylinder (paper, Section 2.2), >= :data:`MIN_ADDED_MASS_SCALE` (the
+  format needs it > 0).
 
 These need the joint rows of the inverse dynamics, i.e. the logged joint torques.
 
 Groups name several at once: ``added_mass``, ``linear_damping``, ``quadratic_damping``,
 ``restoring``, ``thruster_gain``, ``link_drag``, ``joint_damping``, ``armature``,
-``added_mass_coupling``, ``vehicle`` (the first four) and ``arm`` (link_drag, joint_damping,
-armature).
+``link_added_mass``, ``added_mass_coupling``, ``vehicle`` (the first four) and ``arm``
+(link_drag, joint_damping, armature: :data:`ARM`).
 
 The inverse dynamics is affine in each of these (restoring: up to the parallel-axis term of the
-rigid-body inertia about CO, quadratic in the CG offset, see :mod:`uvms_opt.identify.regressor`).
+rigid-body inertia about CO, quadratic in the CG offset, see :mod:`uvms_opt.identify.regressor`;
+a link's added mass enters as ``I_a a_r + v_r x* (I_a v_r)``, linear in its factor).
 """
 from __future__ import annotations
 
@@ -57,14 +61,23 @@ from uvms_opt.robot.toml_text import toml_value
 
 DOFS = ("surge", "sway", "heave", "roll", "pitch", "yaw")
 VEHICLE_GROUPS = ("added_mass", "linear_damping", "quadratic_damping", "restoring")
-ARM_GROUPS = ("link_drag", "joint_damping", "armature")
+#: the groups of ``--params arm``
+ARM = ("link_drag", "joint_damping", "armature")
+#: every per-link group (identified with the joint rows)
+ARM_GROUPS = (*ARM, "link_added_mass")
 COUPLING = "added_mass_coupling"
 GROUPS = (*VEHICLE_GROUPS, "thruster_gain", *ARM_GROUPS, COUPLING)
 #: the (i, j), i < j, of the off-diagonal added-mass elements, in order
 PAIRS = tuple((i, j) for i in range(6) for j in range(i + 1, 6))
-_ARM_UNITS = {"link_drag": ("1", "1"), "joint_damping": ("N m s/rad", "N s/m"), "armature": ("kg m^2", "kg")}
+_ARM_UNITS = {"link_drag": ("1", "1"), "joint_damping": ("N m s/rad", "N s/m"), "armature": ("kg m^2", "kg"),
+              "link_added_mass": ("1", "1")}
 #: the size below which an arm parameter counts as zero (see :func:`floors`)
-_ARM_FLOORS = {"link_drag": 0.1, "joint_damping": 0.05, "armature": 0.005}
+_ARM_FLOORS = {"link_drag": 0.1, "joint_damping": 0.05, "armature": 0.005, "link_added_mass": 0.1}
+#: the lower bound of a link's added-mass factor (the problem format needs it > 0)
+MIN_ADDED_MASS_SCALE = 0.05
+#: the field of a link's ``[[manipulator.links]]`` table that each arm group sets
+_ARM_FIELDS = {"link_drag": "drag_coefficient", "joint_damping": "joint.damping", "armature": "joint.armature",
+               "link_added_mass": "added_mass_scale"}
 RESTORING = ("net_weight", "moment_x", "moment_y", "moment_z")
 _SYMBOLS = {
     "added_mass": ("X_udot", "Y_vdot", "Z_wdot", "K_pdot", "M_qdot", "N_rdot"),
@@ -125,8 +138,9 @@ def all_parameters(problem) -> tuple[Parameter, ...]:
     out += [Parameter(f"{COUPLING}.{DOFS[i]}_{DOFS[j]}", COUPLING, 6 * i + j, f"M_A[{i + 1},{j + 1}]",
                       ("kg", "kg m", "kg m^2")[(i >= 3) + (j >= 3)], -np.inf) for i, j in PAIRS]
     for g in ARM_GROUPS:
-        out += [Parameter(f"{g}.{lk.name}", g, k, f"{lk.name} {g}", _ARM_UNITS[g][lk.joint.type == "prismatic"], 0.0)
-                for k, lk in enumerate(problem.manipulator.links)]
+        lower = MIN_ADDED_MASS_SCALE if g == "link_added_mass" else 0.0
+        out += [Parameter(f"{g}.{lk.name}", g, k, f"{lk.name} {g}", _ARM_UNITS[g][lk.joint.type == "prismatic"],
+                          lower) for k, lk in enumerate(problem.manipulator.links)]
     return tuple(out)
 
 
@@ -149,7 +163,7 @@ def select(problem, names: str | Sequence[str]) -> tuple[Parameter, ...]:
     by_name = {p.name: p for p in every}
     chosen: set[str] = set()
     for item in items:
-        groups = VEHICLE_GROUPS if item == "vehicle" else ARM_GROUPS if item == "arm" else \
+        groups = VEHICLE_GROUPS if item == "vehicle" else ARM if item == "arm" else \
             (item,) if item in GROUPS else ()
         if groups:
             chosen |= {p.name for p in every if p.group in groups}
@@ -183,7 +197,8 @@ def _arm_values(problem) -> dict[str, np.ndarray]:
     return {"link_drag": np.array([CD_SUBCRITICAL if lk.drag_coefficient is None else lk.drag_coefficient
                                    for lk in links], float),
             "joint_damping": np.array([lk.joint.damping for lk in links], float),
-            "armature": np.array([lk.joint.armature for lk in links], float)}
+            "armature": np.array([lk.joint.armature for lk in links], float),
+            "link_added_mass": np.array([lk.added_mass_scale for lk in links], float)}
 
 
 def values(problem, params: Sequence[Parameter]) -> np.ndarray:
@@ -224,7 +239,9 @@ def problem_with(problem, params: Sequence[Parameter], theta: np.ndarray):
     """``problem`` with its ``[vehicle]`` and links set to the values ``theta`` of ``params``
     (thruster gains are not problem fields and are ignored): a new
     :class:`~uvms_opt.config.problem.Problem` (its ``text`` unchanged, see :func:`file_changes`
-    for that).  A link with a ``link_drag`` parameter gets a fixed ``drag_coefficient``."""
+    for that).  A link with a ``link_drag`` parameter gets a fixed ``drag_coefficient``; a
+    ``link_added_mass`` value is its ``added_mass_scale`` (not checked here: the regressor's
+    differences may step it anywhere)."""
     veh = problem.vehicle
     Ma, Dl, Dq = veh.added_mass.copy(), veh.linear_damping.copy(), veh.quadratic_damping.copy()
     W, Bw = _weights(problem)
@@ -256,22 +273,23 @@ def problem_with(problem, params: Sequence[Parameter], theta: np.ndarray):
         lk = links[k]
         joint = dataclasses.replace(lk.joint, damping=changes.get("joint_damping", lk.joint.damping),
                                     armature=changes.get("armature", lk.joint.armature))
-        links[k] = dataclasses.replace(lk, joint=joint, drag_coefficient=changes.get("link_drag", lk.drag_coefficient))
+        links[k] = dataclasses.replace(lk, joint=joint, drag_coefficient=changes.get("link_drag", lk.drag_coefficient),
+                                       added_mass_scale=changes.get("link_added_mass", lk.added_mass_scale))
     return dataclasses.replace(out, manipulator=dataclasses.replace(problem.manipulator, links=tuple(links)))
 
 
 def file_changes(problem, params: Sequence[Parameter]) -> dict[str, list[str]]:
     """``{"vehicle.<key>": [parameter names]}``: the ``[vehicle]`` keys that the values of
     ``params`` change (thruster gains change none); ``"manipulator.links[k].<key>"`` for an arm
-    parameter of link ``k`` (``drag_coefficient``, ``joint.damping``, ``joint.armature``)."""
+    parameter of link ``k`` (``drag_coefficient``, ``joint.damping``, ``joint.armature``,
+    ``added_mass_scale``)."""
     keys: dict[str, list[str]] = {}
     for p in params:
         if p.group == "restoring":
             for k in (("displaced_volume",) if p.index == 0 else ()) + ("center_of_gravity",):
                 keys.setdefault(f"vehicle.{k}", []).append(p.name)
         elif p.group in ARM_GROUPS:
-            field = {"link_drag": "drag_coefficient", "joint_damping": "joint.damping", "armature": "joint.armature"}
-            keys.setdefault(f"manipulator.links[{p.index}].{field[p.group]}", []).append(p.name)
+            keys.setdefault(f"manipulator.links[{p.index}].{_ARM_FIELDS[p.group]}", []).append(p.name)
         elif p.group == COUPLING:
             keys.setdefault("vehicle.added_mass", []).append(p.name)
         elif p.group != "thruster_gain":
@@ -287,7 +305,7 @@ def file_value(problem, key: str):
         k = int(key[len("manipulator.links["):key.index("]")])
         lk = problem.manipulator.links[k]
         field = key.split("].", 1)[1]
-        return float(lk.drag_coefficient if field == "drag_coefficient" else getattr(lk.joint, field.split(".")[1]))
+        return float(getattr(lk.joint, field.split(".")[1]) if "." in field else getattr(lk, field))
     veh = problem.vehicle
     field = key.split(".", 1)[1]
     v = getattr(veh, field)
@@ -321,8 +339,10 @@ def _set_line(lines: list[str], lo: int, hi: int, key: str, value, why: str) -> 
 
 def set_link_value(problem, key: str, value: float, why: str):
     """``problem`` with the link value ``key`` (``manipulator.links[k].drag_coefficient``,
-    ``.joint.damping`` or ``.joint.armature``, see :func:`file_changes`) written into its text,
-    the line commented with ``why``, the rest of the text kept; validated again.
+    ``.added_mass_scale``, ``.joint.damping`` or ``.joint.armature``, see :func:`file_changes`)
+    written into its text (a key of the link's own table on its own line, a joint key in the
+    link's ``joint`` table), the line commented with ``why``, the rest of the text kept;
+    validated again.
 
     Raises
     ------
@@ -340,8 +360,8 @@ def set_link_value(problem, key: str, value: float, why: str):
                         "edit the file instead")
     lo = heads[k]
     hi = next((i for i in range(lo + 1, len(lines)) if _ANY_HEADER.match(lines[i])), len(lines))
-    if field == "drag_coefficient":
-        _set_line(lines, lo, hi, "drag_coefficient", float(value), why)
+    if "." not in field:  # a key of the link's own table
+        _set_line(lines, lo, hi, field, float(value), why)
     else:
         sub = field.split(".")[1]
         inline = next((i for i in range(lo + 1, hi) if re.match(r"^\s*joint\s*=\s*\{", lines[i])), None)
@@ -357,6 +377,6 @@ def set_link_value(problem, key: str, value: float, why: str):
     return parse_problem_text("\n".join(lines) + "\n", file=problem.path)
 
 
-__all__ = ["ARM_GROUPS", "COUPLING", "DOFS", "GROUPS", "MIN_GAIN", "PAIRS", "Parameter", "RESTORING",
-           "VEHICLE_GROUPS", "all_parameters", "file_changes", "file_value", "floors", "needs_joint_rows",
-           "problem_with", "select", "set_link_value", "values"]
+__all__ = ["ARM", "ARM_GROUPS", "COUPLING", "DOFS", "GROUPS", "MIN_ADDED_MASS_SCALE", "MIN_GAIN", "PAIRS",
+           "Parameter", "RESTORING", "VEHICLE_GROUPS", "all_parameters", "file_changes", "file_value", "floors",
+           "needs_joint_rows", "problem_with", "select", "set_link_value", "values"]

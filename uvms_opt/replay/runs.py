@@ -138,6 +138,8 @@ def _unmodelled(sc) -> tuple[str, ...]:
         out.append(f"plant added mass x {1 + sc.added_mass_error:g}")
     if sc.damping_error != 0:
         out.append(f"plant damping x {1 + sc.damping_error:g}")
+    if sc.mass_error != 0:
+        out.append(f"plant mass x {1 + sc.mass_error:g}")
     if sc.payload is not None:
         out.append("end-effector payload")
     if sc.vortex_shedding:

@@ -295,7 +295,8 @@ def _link(x: _Xml, k: int, lk: Link, parent: str) -> str:
            "cylinder_normal": _vec(sp.rotation_from_axis(c.axis, c.normal)[:, 1]),
            "center_of_buoyancy": _vec(lk.center_of_buoyancy), "displaced_volume": _num(lk.displaced_volume),
            "drag_coefficient": None if lk.drag_coefficient is None else _num(lk.drag_coefficient),
-           "axial_drag_coefficient": _num(lk.axial_drag_coefficient), "skin_friction": _vec(lk.skin_friction)}
+           "axial_drag_coefficient": _num(lk.axial_drag_coefficient), "skin_friction": _vec(lk.skin_friction),
+           "added_mass_scale": None if lk.added_mass_scale == 1.0 else _num(lk.added_mass_scale)}
     _extension(x, "link", **ext)
     x.close("link")
     return name

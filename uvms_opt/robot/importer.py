@@ -185,7 +185,7 @@ def _exported_lines(h: dict) -> list[str]:
                      f"axis = {_vec(h['cylinder_axis'])}, center = {_vec(h['cylinder_center'], 1e-3)}"
                      + (f", normal = {_vec(h['cylinder_normal'])}" if "cylinder_normal" in h else "") + " }")
     for key, fmt in (("center_of_buoyancy", _vec), ("displaced_volume", _num), ("drag_coefficient", _num),
-                     ("axial_drag_coefficient", _num), ("skin_friction", _vec)):
+                     ("axial_drag_coefficient", _num), ("skin_friction", _vec), ("added_mass_scale", _num)):
         if key in h:
             lines.append(f"{key} = {fmt(h[key])}")
     return lines

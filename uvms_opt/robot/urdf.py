@@ -236,7 +236,7 @@ def link_extension(attrs: dict[str, str], T: np.ndarray, where: str, file: str) 
     for key, n, kind in (("cylinder_radius", 1, ""), ("cylinder_length", 1, ""), ("cylinder_axis", 3, "axis"),
                          ("cylinder_normal", 3, "axis"), ("cylinder_center", 3, "point"),
                          ("center_of_buoyancy", 3, "point"), ("displaced_volume", 1, ""), ("drag_coefficient", 1, ""),
-                         ("axial_drag_coefficient", 1, ""), ("skin_friction", 3, "")):
+                         ("axial_drag_coefficient", 1, ""), ("skin_friction", 3, ""), ("added_mass_scale", 1, "")):
         v = _numbers(attrs, key, n, where, file)
         if v is not None:
             out[key] = R @ v if kind == "axis" else R @ v + p if kind == "point" else v if n == 3 else float(v[0])

@@ -288,8 +288,9 @@ def _build(problem, controller, duration, plan, compile, compile_plant, fused: b
 
 def _plant(nominal, sc, dt: float, compile: bool) -> Simulator:
     """The simulator of the scenario's plant: the nominal model with its model errors and payload."""
-    exact = sc.added_mass_error == 0 and sc.damping_error == 0 and sc.payload is None
-    plant = nominal if exact else nominal.perturbed(1 + sc.added_mass_error, 1 + sc.damping_error, sc.payload)
+    exact = sc.added_mass_error == 0 and sc.damping_error == 0 and sc.mass_error == 0 and sc.payload is None
+    plant = nominal if exact else nominal.perturbed(1 + sc.added_mass_error, 1 + sc.damping_error, sc.payload,
+                                                    mass_scale=1 + sc.mass_error)
     return Simulator(plant, dt, sc.substeps, current=current_function(sc), sigma_c=sc.sigma_c,
                      vortex_shedding=sc.vortex_shedding, seed=sc.seed, compile=compile)
 

@@ -31,8 +31,8 @@ MANIFEST_FILE = "manifest.json"
 MANIFEST_FORMAT = 1
 
 INPUT_COLUMNS = ("index", "controller", "seed", "duration_s", "current_speed_m_s", "current_direction_rad",
-                 "added_mass_scale", "damping_scale", "payload_mass_kg", "payload_volume_m3", "failed_thrusters",
-                 "failure_times_s")
+                 "added_mass_scale", "damping_scale", "mass_scale", "payload_mass_kg", "payload_volume_m3",
+                 "failed_thrusters", "failure_times_s")
 #: closed-loop summary metrics kept per run (all "smaller is better": the worst is the maximum)
 METRICS = ("rms_position_error_m", "rms_attitude_error_rad", "rms_joint_error_rad", "rms_end_effector_error_m",
            "max_end_effector_error_m", "max_thrust_N", "thrust_saturation_fraction", "residual_wrench_max",

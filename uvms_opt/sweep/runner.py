@@ -90,7 +90,8 @@ def apply_sample(problem, sample: dict):
     """The problem whose scenario is the sample's plant: the drawn horizontal current (plus the
     scenario's vertical part) for the plant and the controller alike, scale factors, payload
     and thruster failures (added to the scenario's own) for the plant only, the sample's
-    simulation seed and duration."""
+    simulation seed and duration.  A sample without ``mass_scale`` (one made before that
+    input existed) keeps the scenario's ``mass_error``."""
     sc = problem.scenario
     speed, heading = sample["current_speed_m_s"], sample["current_direction_rad"]
     current = np.array([speed * np.cos(heading), speed * np.sin(heading), sc.current[2]])
@@ -100,6 +101,7 @@ def apply_sample(problem, sample: dict):
     sc = dataclasses.replace(
         sc, duration=sample["duration_s"], current=current, seed=int(sample["seed"]),
         added_mass_error=sample["added_mass_scale"] - 1.0, damping_error=sample["damping_scale"] - 1.0,
+        mass_error=sample.get("mass_scale", 1.0 + sc.mass_error) - 1.0,
         payload=Payload(mass, volume) if (mass or volume) else None, thruster_failures=failures)
     return dataclasses.replace(problem, scenario=sc)
 
