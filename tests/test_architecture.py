@@ -1,6 +1,6 @@
-"""The package's layout as a contract: every module imports on its own in a fresh interpreter
-(no import cycles, no dependence on import order), and no module imports from a layer above
-its own (lazy imports inside functions included).
+"""The package's layout as a contract: every module imports on its own, with no other module of
+the package loaded (no import cycles, no dependence on import order), and no module imports
+from a layer above its own (lazy imports inside functions included).
 
 The layers, lowest first (README, "Architecture"):
 
@@ -87,15 +87,37 @@ def test_no_import_from_a_higher_layer(name, path):
     assert not bad, f"{path.relative_to(ROOT)} imports upwards:\n  " + "\n  ".join(bad)
 
 
+#: run in a fresh interpreter with module names as arguments: imports each one with no module of
+#: the package loaded (every ``uvms_opt`` entry removed from ``sys.modules`` first), so the
+#: package's own modules run in the order a fresh interpreter runs them; the third-party modules
+#: stay loaded between imports (importing them afresh is what made one interpreter per module
+#: cost 0.3 s a module).  Prints one line per module that fails: ``FAILED module: last error line``
+#: (a marker, as a module may print on import).
+_IMPORT_EACH = """
+import importlib, sys, traceback
+for name in sys.argv[1:]:
+    for key in [k for k in sys.modules if k == "uvms_opt" or k.startswith("uvms_opt.")]:
+        del sys.modules[key]
+    try:
+        importlib.import_module(name)
+    except BaseException:
+        last = (traceback.format_exc().strip().splitlines() or ["?"])[-1]
+        print(f"FAILED {name}: {last}", flush=True)
+"""
+
+
 def test_every_module_imports_alone_in_a_fresh_interpreter():
-    """One interpreter per module, so that a cycle hidden by import order shows (the old
-    ``log``/``log_reader`` pair failed this way)."""
-    def import_alone(module: str) -> str:
-        r = subprocess.run([sys.executable, "-c", f"import {module}"], capture_output=True, text=True, timeout=300)
-        return "" if r.returncode == 0 else f"{module}: {(r.stderr.strip().splitlines() or ['?'])[-1]}"
+    """Each module imported with no other module of the package loaded, so that a cycle hidden
+    by import order shows (the old ``log``/``log_reader`` pair failed this way)."""
+    names = [m for m, _ in MODULES]
+
+    def import_each(part: list[str]) -> list[str]:
+        r = subprocess.run([sys.executable, "-c", _IMPORT_EACH, *part], capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr[-2000:]  # the loop itself failed (a crash, not an import error)
+        return [ln.removeprefix("FAILED ") for ln in r.stdout.splitlines() if ln.startswith("FAILED ")]
 
     with ThreadPoolExecutor(max_workers=2) as pool:  # two interpreters at a time: the machine's cores
-        bad = [b for b in pool.map(import_alone, [m for m, _ in MODULES]) if b]
+        bad = [b for lines in pool.map(import_each, [names[0::2], names[1::2]]) for b in lines]
     assert not bad, "modules that fail to import alone:\n" + "\n".join(bad)
 
 

@@ -2,8 +2,12 @@
 tested in ``tests/reliability/test_outputs.py`` and ``tests/reliability/test_faults.py``): each
 problem ships a ``[scenario]``, a ``[plan]`` and a ``[sweep]``, so nothing a new user tries on
 it fails for want of a table.  Short settings
-(few knots, short durations) keep the runs small; the C code of each problem is compiled once
-(one test class per problem, so the workers share them out)."""
+(few knots, short durations) keep the runs small; the C code of each problem's controllers and
+plant is compiled once (one test class per problem, so the workers share them out).  ``run`` and
+``plan`` plan a copy of the shipped file with ``[plan] compile = false``, its one change: their
+10-knot NLPs solve in CasADi's virtual machine in under 8 s, the same iterations to the same
+optimum, while compiling these problems' collocation functions (which no other test plans)
+took 4 to 83 s; the compiled planner is tested on the default problem (``tests/planning``)."""
 from __future__ import annotations
 
 import json
@@ -13,6 +17,7 @@ from conftest import SHIPPED
 
 import uvms_opt
 from uvms_opt.cli.main import main
+from uvms_opt.jobs.overrides import with_settings
 
 
 def _verbs(name: str, tmp, capsys) -> None:
@@ -24,10 +29,13 @@ def _verbs(name: str, tmp, capsys) -> None:
     p = uvms_opt.load_problem(name)
     assert p.plan is not None and p.sweep is not None and p.scenario is not None
     ok("check", name)
-    s = json.loads(ok("run", name, "--knots", 10, "--duration", 1.0, "--out", tmp / "run", "--json"))
+    # the shipped file with only [plan] compile changed (with_settings checks that nothing else did)
+    planned = tmp / f"{name}.toml"
+    planned.write_text(with_settings(p, {"plan.compile": False}, "interpreted NLP: tests/cli/test_every_verb.py").text)
+    s = json.loads(ok("run", planned, "--knots", 10, "--duration", 1.0, "--out", tmp / "run", "--json"))
     assert s["plan"]["converged"] is True and set(s["runs"]) == {"fbl", "mpc"}
     assert all(r["status"] == "finished" and r["duration_s"] == 1.0 for r in s["runs"].values())
-    ok("plan", name, "--knots", 10, "--horizon", 6.0, "--out", tmp / "plan.mcap")
+    ok("plan", planned, "--knots", 10, "--horizon", 6.0, "--out", tmp / "plan.mcap")
     ok("simulate", name, "--duration", 0.5, "--seed", 4, "--current", 0.1, 0.0, 0.0, "--out", tmp / "sim.mcap")
     ok("compare", name, "--duration", 0.3)
     ok("report", tmp / "plan.mcap", tmp / "sim.mcap", "--out", tmp / "report")

@@ -411,7 +411,9 @@ def test_cli_compare_json_has_one_entry_per_controller_on_the_same_scenario(tmp_
 def test_converged_sqp_and_ipopt_reach_the_same_optimum(problem):
     """Converged mode on one OCP (away from the reference, N = 5, the damping's |v| smoothed
     as the NLP path does): the Gauss-Newton SQP with the condensed QP against ipopt with the
-    exact Hessian on CasADi's NLP of the same transcription."""
+    exact Hessian on CasADi's NLP of the same transcription.  The smoothed model's stage
+    functions run in CasADi's virtual machine (their C code, compiled for this test alone, took
+    20 s; the same functions, evaluated to rounding, for a comparison at 1e-7)."""
     from uvms_opt.control.mpc.nlp import NLP_ABS_EPS
 
     sc = problem.scenario
@@ -421,7 +423,8 @@ def test_converged_sqp_and_ipopt_reach_the_same_optimum(problem):
     out = {}
     for solver in ("sqp", "ipopt"):
         c = controller(problem, horizon=5, mode="converged", solver=solver, tolerance=1e-10, max_iterations=200)
-        c = MPCController(problem, problem.model.smoothed(NLP_ABS_EPS), c.s, c.dt, c.preview, current=sc.current)
+        c = MPCController(problem, problem.model.smoothed(NLP_ABS_EPS), c.s, c.dt, c.preview, current=sc.current,
+                          compile=False)
         u0 = c.solve(1.0, x0).copy()
         assert not c.stats.failed[-1]
         out[solver] = (u0, c.stats.cost[-1], c.U.copy())

@@ -46,10 +46,19 @@ def sample(problem, **inputs) -> dict:
     return s
 
 
-def run(problem, tmp_path, **inputs) -> tuple[dict, float]:
-    """The MPC's summary and :func:`keep_out_penetration` (m) of one run of the sample."""
+def run(problem, tmp_path, new_model: bool = False, **inputs) -> tuple[dict, float]:
+    """The MPC's summary and :func:`keep_out_penetration` (m) of one run of the sample.
+
+    The plant runs in CasADi's virtual machine, as the campaign's sweep runs it (``[sweep]
+    compile = false``: the plant differs from sample to sample; 0.3 s more per 5 s run than its
+    C code, which takes 5 s to compile).  ``new_model``: the controller's model is one the test
+    changed (mass or added mass), whose C code would be compiled for this one run (about 20 s
+    of compiler against 2 s more in the virtual machine), so its stage functions run there too:
+    the same functions as their C code, the same run to rounding (measured on the nominal run:
+    the penetrations agree to 4e-12 m)."""
     out = tmp_path / "run.mcap"
-    s = simulate(apply_sample(problem, sample(problem, **inputs)), controller="mpc", out=out)
+    s = simulate(apply_sample(problem, sample(problem, **inputs)), controller="mpc", out=out,
+                 compile=not new_model, compile_plant=False)
     st = read_run(out).topic("/state")
     return s, keep_out_penetration(problem, st["eta"], st["q"])
 
@@ -69,7 +78,7 @@ def assert_holds(s, depth):
     assert depth < HOLD, depth
 
 
-@pytest.mark.slow  # three 5 s MPC runs (~10 s each), two on models compiled anew (~20 s each, once)
+@pytest.mark.slow  # three 5 s MPC runs (~5 s each), two on changed models (interpreted: ~2 s more each)
 def test_the_audits_tiny_changes_neither_diverge_nor_reach_the_box(keep_out, tmp_path, monkeypatch):
     """Before the step acceptance these flipped the run: vehicle mass x 1.001 ended 0.326 m from
     the box (0.348 m needed), axial added mass 10.01 % diverged at 3.684 s (qdot[0] = 50 rad/s).
@@ -77,7 +86,7 @@ def test_the_audits_tiny_changes_neither_diverge_nor_reach_the_box(keep_out, tmp
     s, nominal = run(keep_out, tmp_path)
     assert_holds(s, nominal)
     heavier = dc.replace(keep_out, vehicle=dc.replace(keep_out.vehicle, mass=1.001 * keep_out.vehicle.mass))
-    s, depth = run(heavier, tmp_path)
+    s, depth = run(heavier, tmp_path, new_model=True)
     assert_holds(s, depth)
     assert abs(depth - nominal) < 1e-3, (depth, nominal)
     real = hydro.cylinder_added_mass
@@ -88,12 +97,12 @@ def test_the_audits_tiny_changes_neither_diverge_nor_reach_the_box(keep_out, tmp
         return Ma
 
     monkeypatch.setattr(hydro, "cylinder_added_mass", axial_10_01)
-    s, depth = run(dc.replace(keep_out), tmp_path)  # a new Problem: its model is built with the change
+    s, depth = run(dc.replace(keep_out), tmp_path, new_model=True)  # a new Problem: its model is built with the change
     assert_holds(s, depth)
     assert abs(depth - nominal) < 1e-3, (depth, nominal)
 
 
-@pytest.mark.slow  # four 5 s MPC runs (~10 s each), two on models compiled anew (~20 s each, once)
+@pytest.mark.slow  # four 5 s MPC runs (~5 s each), two on changed models (interpreted: ~2 s more each)
 @pytest.mark.parametrize("case", ["plant+5%", "plant-5%", "masses+5%", "masses-5%"])
 def test_the_campaigns_corners_hold_the_keep_out_box(keep_out, tmp_path, case):
     """Corners of the +-5 % campaign: the plant's added mass, damping and current speed all up
@@ -106,7 +115,7 @@ def test_the_campaigns_corners_hold_the_keep_out_box(keep_out, tmp_path, case):
                        damping_scale=(1 + sc.damping_error) * (1 - 0.05 * sign),
                        current_speed_m_s=0.2 * (1 + 0.05 * sign), current_direction_rad=0.05 * sign)
     else:
-        s, depth = run(scaled_masses(keep_out, 1 + 0.05 * sign), tmp_path)
+        s, depth = run(scaled_masses(keep_out, 1 + 0.05 * sign), tmp_path, new_model=True)
     assert_holds(s, depth)
 
 

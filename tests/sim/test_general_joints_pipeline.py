@@ -12,8 +12,11 @@ import uvms_opt
 from uvms_opt.jobs.run import run
 from uvms_opt.results.reader import read_run
 
-SHORT = [  # a shorter plan (4 s, 10 intervals) to a nearer goal pose, without an end-effector goal
-    ("knots = 50", "knots = 10"), ("horizon = 10.0 ", "horizon = 4.0 "),
+# a shorter plan (4 s, 10 intervals) to a nearer goal pose, without an end-effector goal, its NLP
+# in CasADi's virtual machine (``compile = false``: 10 s of solve against 28 s of compiling this
+# arm's collocation functions, which no other test uses; the same iterates to rounding)
+SHORT = [
+    ("knots = 50", "knots = 10\ncompile = false"), ("horizon = 10.0 ", "horizon = 4.0 "),
     ("eta = [2.0, 0.0, 0.3, 0.0, 0.0, 0.0]", "eta = [0.5, 0.0, 0.2, 0.0, 0.0, 0.0]"),
     ("end_effector = [2.40, -0.08, 0.70]", ""), ("end_effector_tolerance = 0.005", "")]
 

@@ -24,7 +24,10 @@ algorithm: ``d zeta_dot / dx = -M^-1 d RNEA / dx``, three times cheaper than dif
 the articulated-body algorithm) and the residuals, condenses the QP onto the controls
 (:func:`uvms_opt.control.mpc.condensing.condense`) and solves it with daqp (exact active set)
 or proxsuite, the state rows hard or, if that QP is not solved (infeasible, or too thin for
-the solver), softened by exact-penalty slacks (:mod:`uvms_opt.control.mpc.state_qp`).  The
+the solver), softened by exact-penalty slacks (:mod:`uvms_opt.control.mpc.state_qp`).  With
+``qp_solver = "hpipm"`` the QP stays stage-wise and HPIPM's Riccati interior point solves it
+(:mod:`uvms_opt.control.mpc.stagewise`, work linear in the horizon); a QP it does not solve
+goes to the condensed path.  The
 step's length comes from a filter line search on the tracking cost and the infeasibility
 (shooting gaps, state-row violations), and a Levenberg-Marquardt damping, 0 while full steps
 are accepted, grows after short steps and failed QPs (:mod:`uvms_opt.control.mpc.acceptance`).
@@ -43,7 +46,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -53,6 +55,7 @@ from uvms_opt.control.mpc.nlp import NLP_ABS_EPS, NLPSolver, TrackingOCP
 from uvms_opt.control.mpc.stage import path_function, stage_functions
 from uvms_opt.control.mpc.stagewise import build_stagewise
 from uvms_opt.control.mpc.state_qp import hard_qp, softened_qp, violation_units
+from uvms_opt.control.mpc.stats import MPCStats
 from uvms_opt.control.qp import dense_qp
 from uvms_opt.control.references import ReferenceTable
 from uvms_opt.control.types import Command
@@ -83,25 +86,6 @@ PROXSUITE_EPS_ABS = 1e-9
 #: relative tolerance of "a whole number of periods" (the float rounding of 1 / rate and of
 #: the solve times)
 PERIOD_TOLERANCE = 1e-9
-
-
-@dataclass
-class MPCStats:
-    """Per-solve records (one entry per OCP solve): ``solve_time_s`` wall time (s),
-    ``iterations`` (SQP or NLP), ``failed`` (the shifted previous solution was applied),
-    ``cost`` at the last linearisation, ``softened`` (a QP of the solve was the softened one
-    of :mod:`uvms_opt.control.mpc.state_qp`) and ``slack`` (its largest slack, in the state row's
-    units: rad, rad/s, m, or relative to a nonlinear row's bound; 0 if none), ``step_size`` (of
-    the last SQP iteration, from :func:`uvms_opt.control.mpc.acceptance.accept_step`).  Summarised by
-    :func:`uvms_opt.sim.metrics.solver_summary`."""
-
-    solve_time_s: list = field(default_factory=list)
-    iterations: list = field(default_factory=list)
-    failed: list = field(default_factory=list)
-    cost: list = field(default_factory=list)
-    softened: list = field(default_factory=list)
-    slack: list = field(default_factory=list)
-    step_size: list = field(default_factory=list)
 
 
 class MPCController:
@@ -222,7 +206,8 @@ class MPCController:
         ode_jac, ode, residual = fns
         path = self._nonlinear_function()
         if compile:
-            got, self.compiled, _ = compile_functions([ode_jac, ode, residual], "uvms_mpc_stage")
+            # -O1: 7 s of compiling against -O3's 12 s, the same speed (0.22 ms per horizon of ode_jac)
+            got, self.compiled, _ = compile_functions([ode_jac, ode, residual], "uvms_mpc_stage", optimize="-O1")
             ode_jac, ode, residual = got["mpc_ode_jac"], got["mpc_ode"], got["mpc_residual"]
             if path is not None:  # a library of its own: keep-out zones do not recompile the dynamics
                 path = compile_functions([path], "uvms_mpc_path")[0]["mpc_path"]
