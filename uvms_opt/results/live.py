@@ -54,6 +54,10 @@ DEFAULT_HOST = "127.0.0.1"  #: only this machine can connect
 DEFAULT_PORT = 8765  #: the Foxglove app's default for a Foxglove WebSocket connection
 BACKLOG = 4096  #: messages queued per client before the oldest are dropped
 _WAIT_POLL_S = 0.05  # the wait for a client is cut into short waits, so that Ctrl-C ends it at once
+#: s, how long :meth:`LiveView.stop` leaves a subscribed client to receive what is still queued
+#: for it: a run far faster than real time hands the server its last messages in a burst, and
+#: stopping at once dropped the end of the last run for a client on a loaded machine
+STOP_LINGER_S = 1.0
 
 
 class LiveError(UVMSError):
@@ -138,11 +142,14 @@ class LiveView:
         return self
 
     def stop(self) -> None:
-        """Stop forwarding and serving (the port is free again); a second call does nothing."""
+        """Stop forwarding and serving (the port is free again), after :data:`STOP_LINGER_S` if a
+        client has subscribed (its queue drains); a second call does nothing."""
         if RunLog.message_sink is self:
             RunLog.message_sink = None
         server, self._server = self._server, None
         if server is not None:
+            if self.subscriptions:
+                time.sleep(STOP_LINGER_S)
             self._close_channels()
             server.stop()
 
