@@ -156,7 +156,7 @@ def cmd_simulate(args) -> int:
     with claim_output(args, "simulation"):
         problem = with_args(load_problem(args.problem), args, "simulate")
         plan = _plan_for(problem, args.plan)
-        bar = progress_bar(not args.json, "simulate")
+        bar = progress_bar("simulate")  # stderr, with --json too: the JSON on stdout stays clean
         try:
             s = simulate(problem, controller=args.controller, duration=args.duration, out=args.out, progress=bar,
                          plan=plan)
@@ -195,7 +195,7 @@ def _plan(args, problem) -> int:
 
     if problem.plan is None:
         raise UVMSError(f"{problem.path}: plan: the problem has no [plan] table")
-    say = Progress("plan", enabled=not args.json)
+    say = Progress("plan")  # stderr, with --json too: long work is never silent
     say("building the NLP...")
     warm = None
     if args.warm_start is not None:
@@ -267,7 +267,7 @@ def _run(args, problem) -> int:
     """``uvms-opt run`` once its output folder is held."""
     from uvms_opt.jobs.run import run
 
-    say = Progress("run", enabled=not args.json)
+    say = Progress("run")  # stderr, with --json too: long work is never silent
 
     def progress(stage, fraction):
         say(f"{stage} {100 * fraction:3.0f}%")
@@ -319,7 +319,7 @@ def _compare(args, problem) -> int:
 
     plan = _plan_for(problem, args.plan)
     out = args.out
-    say = Progress("compare", enabled=not args.json)
+    say = Progress("compare")  # stderr, with --json too: long work is never silent
 
     def progress(stage, fraction):
         say(f"{stage} {100 * fraction:3.0f}%")

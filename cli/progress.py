@@ -79,11 +79,9 @@ def print_json(obj) -> None:
     print(json.dumps(obj, indent=2, allow_nan=False, default=float))
 
 
-def progress_bar(enabled: bool, label: str):
+def progress_bar(label: str):
     """A simulation's progress (:class:`Progress`): callback(fraction, sim_t, wall_s), a bar on a
-    terminal, a line now and then off it; None when not ``enabled``."""
-    if not enabled:
-        return None
+    terminal, a line now and then off it."""
     p = Progress(label)
 
     def cb(frac, t, wall):

@@ -5,10 +5,8 @@ from uvms_opt.cli.progress import Progress, print_json
 from uvms_opt.cli.settings import with_args
 
 
-def _sweep_progress(enabled: bool):
-    """Samples done / total, failures and ETA on stderr (:class:`Progress`)."""
-    if not enabled:
-        return None
+def _sweep_progress():
+    """Samples done / total, failures and ETA on stderr (:class:`Progress`), with ``--json`` too."""
     say = Progress("sweep")
 
     def cb(done, total, failed, elapsed):
@@ -32,7 +30,7 @@ def cmd_sweep(args) -> int:
     with claim_output(args, "sweep", folder=True, marker=MANIFEST_FILE):
         problem = with_args(load_problem(args.problem), args, "sweep")
         r = run_sweep(problem, args.out, samples=args.samples, seed=args.seed, controller=args.controller,
-                      scheduler=args.scheduler, workers=args.workers, progress=_sweep_progress(not args.json),
+                      scheduler=args.scheduler, workers=args.workers, progress=_sweep_progress(),
                       force=args.force)
     if args.json:
         print_json(json_ready(r))
