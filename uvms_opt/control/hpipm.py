@@ -118,8 +118,7 @@ class OcpQP:
         Interior-point iterations at most.
     tol : float
         Exit tolerance of the stationarity, equality, inequality and complementarity residuals
-        (HPIPM's are absolute); ``tol_stat``, ``tol_comp`` override it for the stationarity and
-        the complementarity.
+        (HPIPM's are absolute).
 
     Attributes
     ----------
@@ -134,8 +133,7 @@ class OcpQP:
         The solution after :meth:`solve`: ``u`` (N+1, nu), ``x`` (N+1, nx).
     """
 
-    def __init__(self, nx, nu, nbx, nbu, ng, mode: str = "speed", iter_max: int = 50, tol: float = 1e-8,
-                 tol_stat: float | None = None, tol_comp: float | None = None):
+    def __init__(self, nx, nu, nbx, nbu, ng, mode: str = "speed", iter_max: int = 50, tol: float = 1e-8):
         lib = self._lib = library()
         N = len(nx) - 1
         self.N = N
@@ -171,28 +169,21 @@ class OcpQP:
         lib.d_ocp_qp_ipm_arg_create(self._dim, self._arg, buf(lib.d_ocp_qp_ipm_arg_memsize(self._dim)))
         lib.d_ocp_qp_ipm_arg_set_default(ctypes.c_int(MODES[mode]), self._arg)
         lib.d_ocp_qp_ipm_arg_set_iter_max(ctypes.byref(ctypes.c_int(iter_max)), self._arg)
-        tols = {"stat": tol if tol_stat is None else tol_stat, "eq": tol, "ineq": tol,
-                "comp": tol if tol_comp is None else tol_comp}
-        for name, value in tols.items():
-            getattr(lib, f"d_ocp_qp_ipm_arg_set_tol_{name}")(ctypes.byref(ctypes.c_double(value)), self._arg)
+        for name in ("stat", "eq", "ineq", "comp"):
+            getattr(lib, f"d_ocp_qp_ipm_arg_set_tol_{name}")(ctypes.byref(ctypes.c_double(tol)), self._arg)
         self._ws = buf(lib.d_ocp_qp_ipm_ws_strsize())
         ws_mem = buf(lib.d_ocp_qp_ipm_ws_memsize(self._dim, self._arg))
         lib.d_ocp_qp_ipm_ws_create(self._dim, self._arg, self._ws, ws_mem)
 
         # per-stage setters (their signature is the same in every HPIPM release; the all-stage
-        # ``d_ocp_qp_set_all`` changed between releases): (setter, array, first stage, last + 1)
+        # ``d_ocp_qp_set_all`` changed between releases), for every stage where the field has numbers
         nxs, nus, nbxs, nbus, ngs = ints
-        self._setters = []
-        for name, arr, k0, k1 in (("A", self.A, 0, N), ("B", self.B, 0, N), ("b", self.b, 0, N),
-                                  ("Q", self.Q, 0, N + 1), ("S", self.S, 0, N + 1), ("R", self.R, 0, N + 1),
-                                  ("q", self.q, 0, N + 1), ("r", self.r, 0, N + 1), ("lbx", self.lbx, 0, N + 1),
-                                  ("ubx", self.ubx, 0, N + 1), ("lbu", self.lbu, 0, N + 1), ("ubu", self.ubu, 0, N + 1),
-                                  ("C", self.C, 0, N + 1), ("D", self.D, 0, N + 1), ("lg", self.lg, 0, N + 1),
-                                  ("ug", self.ug, 0, N + 1)):
-            fn = getattr(lib, f"d_ocp_qp_set_{name}")
-            for k in range(k0, k1):
-                if self._stage_size(name, k, nxs, nus, nbxs, nbus, ngs):
-                    self._setters.append((fn, ctypes.c_int(k), arr[k].ctypes.data_as(_dp)))
+        fields = {"A": self.A, "B": self.B, "b": self.b, "Q": self.Q, "S": self.S, "R": self.R, "q": self.q,
+                  "r": self.r, "lbx": self.lbx, "ubx": self.ubx, "lbu": self.lbu, "ubu": self.ubu, "C": self.C,
+                  "D": self.D, "lg": self.lg, "ug": self.ug}
+        self._setters = [(getattr(lib, f"d_ocp_qp_set_{name}"), ctypes.c_int(k), arr[k].ctypes.data_as(_dp))
+                         for name, arr in fields.items() for k in range(N + 1)
+                         if self._stage_size(name, k, nxs, nus, nbxs, nbus, ngs)]
         self._getters = [(lib.d_ocp_qp_sol_get_u, ctypes.c_int(k), self.u[k].ctypes.data_as(_dp))
                          for k in range(N + 1) if nus[k]]
         self._getters += [(lib.d_ocp_qp_sol_get_x, ctypes.c_int(k), self.x[k].ctypes.data_as(_dp))
