@@ -1,8 +1,9 @@
 """The stage-wise QP path of the MPC (``qp_solver = "hpipm"``): HPIPM's binding against the
-condensed QP solved by daqp and against the KKT system of its active set; the compiled
-stage functions against the numpy sensitivities; the MPC's stage-wise step against its
-condensed step with thrust, state and path rows active, with unequal bounds and a failed
-thruster; the dense fallback when HPIPM fails; and the closed loop against the dense path."""
+condensed QP solved by daqp and against the KKT system of its active set, with sides of bounds
+masked out or far away; the compiled stage functions against the numpy sensitivities; the
+MPC's stage-wise step against its condensed step with thrust, state and path rows active, with
+unequal bounds and a failed thruster; the dense fallback when HPIPM fails; and the closed loop
+against the dense path."""
 from __future__ import annotations
 
 import dataclasses as dc
@@ -43,14 +44,18 @@ def random_ocp(seed: int = 1, N: int = 5, nx: int = 3, nu: int = 2):
     return o
 
 
-def hpipm_solution(o, shim: bool = True):
-    """``(U (N, nu), X (N+1, nx))`` of the OCP by HPIPM, ``x_0`` eliminated into stage 0; through
-    the compiled one-call shim, or (``shim=False``) HPIPM's setters called one by one from Python."""
+def hpipm_qp(o, shim: bool = True, lg_mask: float = 1.0, **options) -> OcpQP:
+    """The OCP in an :class:`OcpQP` (``options``: its keywords, ``tol`` 1e-10 unless given),
+    ``x_0`` eliminated into stage 0, solved; through the compiled one-call shim, or
+    (``shim=False``) HPIPM's setters called one by one from Python; the general rows' lower sides
+    masked out with ``lg_mask = 0``."""
     N, nx, nu = o["N"], o["nx"], o["nu"]
-    qp = OcpQP([0] + [nx] * N, [nu] * N + [0], [0] + [1] * N, [nu] * N + [0], [0] + [1] * N, tol=1e-10)
+    qp = OcpQP([0] + [nx] * N, [nu] * N + [0], [0] + [1] * N, [nu] * N + [0], [0] + [1] * N,
+               **{"tol": 1e-10, **options})
     assert qp._fast is not None, "the shim compiled"
     if not shim:
         qp._fast = None
+    qp.lg_mask[1:] = lg_mask
     for k in range(N + 1):
         Jx, Ju, r = o["Jx"][k], o["Ju"][k], o["r"][k]
         S = Ju.T @ Jx
@@ -67,8 +72,25 @@ def hpipm_solution(o, shim: bool = True):
         qp.Q[k], qp.q[k] = Jx.T @ Jx, Jx.T @ r
         qp.idxbx[k], qp.lbx[k], qp.ubx[k] = [1], o["lbx"][k], o["ubx"][k]
         qp.C[k], qp.lg[k], qp.ug[k] = o["C"][k].T, o["lg"][k], o["ug"][k]
-    assert qp.solve(), qp.status
-    return qp.u[:N].copy(), qp.x.copy()
+    qp.solve()
+    return qp
+
+
+def hpipm_solution(o, shim: bool = True):
+    """``(U (N, nu), X (N+1, nx))`` of the OCP by HPIPM (:func:`hpipm_qp`), which solved it."""
+    qp = hpipm_qp(o, shim)
+    assert qp.status == 0, qp.status
+    return qp.u[:o["N"]].copy(), qp.x.copy()
+
+
+def daqp_solution(o):
+    """``(z (N nu,), rows @ z, lo, hi, X (N+1, nx))``: the condensed OCP solved by daqp, its rows'
+    values and bounds and the states."""
+    N, nu = o["N"], o["nu"]
+    H, g, rows, lo, hi, Xs, c = condensed(o)
+    z = dense_qp("daqp", H, g, rows, np.full(N * nu, o["lbu"]), np.full(N * nu, o["ubu"]), lo, hi,
+                 iter_limit=1000, eps_abs=1e-12)
+    return z, rows @ z, lo, hi, np.einsum("kij,j->ki", Xs, z) + c
 
 
 def condensed(o):
@@ -103,15 +125,13 @@ def test_hpipm_equals_the_condensed_qp_and_its_active_set_kkt_system():
     U_py, X_py = hpipm_solution(o, shim=False)
     np.testing.assert_array_equal(U, U_py)  # the same solver on the same data
     np.testing.assert_array_equal(X, X_py)
-    H, g, rows, lo, hi, Xs, c = condensed(o)
-    z = dense_qp("daqp", H, g, rows, np.full(N * nu, o["lbu"]), np.full(N * nu, o["ubu"]), lo, hi,
-                 iter_limit=1000, eps_abs=1e-12)
-    assert np.abs(U.ravel() - z).max() < 1e-7
-    assert np.abs(X[1:] - (np.einsum("kij,j->ki", Xs, z) + c)[1:]).max() < 1e-7
+    H, g, rows, _, _, _, _ = condensed(o)
+    z, v, lo, hi, Xd = daqp_solution(o)
+    assert np.abs(U.ravel() - z).max() < 1e-9
+    assert np.abs(X[1:] - Xd[1:]).max() < 1e-9
     # the KKT system with daqp's active set as equalities: H z + g + E^T lam = 0, E z = e
     at_lo = np.isclose(z, o["lbu"], atol=1e-9)
     at_hi = np.isclose(z, o["ubu"], atol=1e-9)
-    v = rows @ z
     r_lo, r_hi = np.isclose(v, lo, atol=1e-9), np.isclose(v, hi, atol=1e-9)
     n_act = int(at_lo.sum() + at_hi.sum() + r_lo.sum() + r_hi.sum())
     assert at_lo.sum() + at_hi.sum() >= 2 and r_lo.sum() + r_hi.sum() >= 1, "bounds and rows active"
@@ -120,7 +140,25 @@ def test_hpipm_equals_the_condensed_qp_and_its_active_set_kkt_system():
     e = np.r_[np.where(at_lo, o["lbu"], o["ubu"])[at_lo | at_hi], np.where(r_lo, lo, hi)[r_lo | r_hi]]
     K = np.block([[H, E.T], [E, np.zeros((n_act, n_act))]])
     z_kkt = np.linalg.solve(K, np.r_[-g, e])[:N * nu]
-    assert np.abs(U.ravel() - z_kkt).max() < 1e-7
+    assert np.abs(U.ravel() - z_kkt).max() < 1e-9
+
+
+def test_a_side_far_away_or_masked_out_lets_hpipm_meet_the_active_set_exactly():
+    """The MPC's settings (tolerance 1e-8, complementarity 1e-12) with the general rows' lower
+    sides 1e8 away (a stand-in for "no bound", as the MPC's is): HPIPM's multiplier floor
+    ``lam_min`` (1e-16 in ``balance``) holds ``lam t >= 1e-8`` there, so it runs to its iteration
+    limit; with those sides masked out, or its floor lowered to 1e-30, it meets the active set
+    and equals daqp to 1e-9."""
+    o = random_ocp()
+    o["lg"] = o["lg"] - 1e8
+    z, v, lo, hi, Xd = daqp_solution(o)
+    assert np.sum(np.isclose(v, hi, atol=1e-9)[1::2]) >= 1, "an upper side of a general row active"
+    mpc = dict(mode="balance", tol=1e-8, tol_comp=1e-12)
+    assert hpipm_qp(o, **mpc).status == 1, "the far side holds the complementarity up"
+    N = o["N"]
+    for qp in (hpipm_qp(o, lg_mask=0.0, **mpc), hpipm_qp(o, lam_min=1e-30, **mpc)):
+        assert qp.status == 0
+        assert np.abs(qp.u[:N].ravel() - z).max() < 1e-9 and np.abs(qp.x[1:] - Xd[1:]).max() < 1e-9
 
 
 @pytest.mark.parametrize("steps", [1, 2])
@@ -205,14 +243,13 @@ def kkt_with_active_set(ctrl, X, U, dX, dU, tol: float = 1e-7):
     return sol[:nX].reshape(N + 1, nx), sol[nX:nX + nU].reshape(N, nu), len(e_) - n_dyn
 
 
-@pytest.mark.parametrize("limit, rel", [(6.0, 1e-7), (3.0, 1e-6), (10.0, 1e-6)])
-def test_stagewise_step_equals_the_condensed_step_and_the_kkt_system_with_rows_active(problem, limit, rel):
-    """Thrusts limited to ``limit`` N and joint 1's upper limit in reach: the stage-wise step
-    against the condensed one (daqp, exact active set) and both against the sparse KKT system
-    of that active set.  daqp meets the KKT solution to ~1e-11.  HPIPM stops at absolute
-    residuals of 1e-8 (it cannot reach 1e-9 on these steps: tried, 50-100 iterations
-    without convergence in every preset), which is 1e-8 of the step at 6 N, where 46 thrusts
-    and the joint limit are active, and 3e-8..5e-7 at 3 N (68 rows active) and 10 N."""
+@pytest.mark.parametrize("limit", [6.0, 3.0, 10.0])
+def test_stagewise_step_equals_the_condensed_step_and_the_kkt_system_with_rows_active(problem, limit):
+    """Thrusts limited to ``limit`` N and joint 1's upper limit in reach (56 bounds and rows
+    active at 6 N, 68 at 3 N, 50 at 10 N): the stage-wise step against the condensed one
+    (daqp, exact active set) and both against the sparse KKT system of that active set, to
+    1e-9 relative.  daqp meets the KKT solution to ~1e-12, HPIPM to ~1e-12 (its
+    complementarity tolerance is 1e-12; at 1e-8 it was 1e-8..4e-7 off)."""
     ths = tuple(dc.replace(t, max_thrust=limit, min_thrust=-limit) for t in problem.thrusters)
     p = dc.replace(problem, thrusters=ths)
     c_d, X, U, dX_d, dU_d = steps_of(p, "daqp", shift_joint_limit=True)
@@ -224,8 +261,8 @@ def test_stagewise_step_equals_the_condensed_step_and_the_kkt_system_with_rows_a
     assert n_active >= 10
     su, sx = 1 + np.abs(kU).max(), 1 + np.abs(kX).max()
     assert np.abs(dU_d - kU).max() < 1e-9 * su and np.abs(dX_d - kX).max() < 1e-9 * sx
-    assert np.abs(dU_h - kU).max() < rel * su and np.abs(dX_h - kX).max() < rel * sx
-    assert np.abs(dU_h - dU_d).max() < rel * su and np.abs(dX_h - dX_d).max() < rel * sx
+    assert np.abs(dU_h - kU).max() < 1e-9 * su and np.abs(dX_h - kX).max() < 1e-9 * sx
+    assert np.abs(dU_h - dU_d).max() < 1e-9 * su and np.abs(dX_h - dX_d).max() < 1e-9 * sx
 
 
 def test_unequal_bounds_and_a_failed_middle_thruster_on_the_stagewise_path(problem):
@@ -239,9 +276,9 @@ def test_unequal_bounds_and_a_failed_middle_thruster_on_the_stagewise_path(probl
     assert c_h.qp_fallbacks == 0
     f = (U + dU_h)[:, :8]
     want_lo, want_hi = np.where(np.arange(8) == 3, 0.0, lo), np.where(np.arange(8) == 3, 0.0, hi)
-    assert np.all(f >= want_lo - 1e-7) and np.all(f <= want_hi + 1e-7)
-    assert np.all(np.abs(f[:, 3]) <= 1e-7)
-    assert np.abs(dU_h - dU_d).max() < 1e-6 * (1 + np.abs(dU_d).max())
+    assert np.all(f >= want_lo - 1e-9) and np.all(f <= want_hi + 1e-9)
+    assert np.all(np.abs(f[:, 3]) <= 1e-9)
+    assert np.abs(dU_h - dU_d).max() < 1e-9 * (1 + np.abs(dU_d).max())
 
 
 def test_a_failed_hpipm_solve_falls_back_to_the_condensed_step(problem):
@@ -265,15 +302,16 @@ def test_a_failed_hpipm_solve_falls_back_to_the_condensed_step(problem):
 
 def test_closed_loop_on_the_default_scenario_equals_the_dense_path(problem):
     """The default scenario (current, model errors, vortex shedding) for 3 s: the stage-wise
-    path tracks as the condensed one does, to far below the tracking error itself."""
+    path tracks as the condensed one does, to far below the tracking error itself (measured:
+    RMS and maximum 3e-17 m and 7e-17 m apart, the energy 4e-16 relative)."""
     runs = {qp: simulate(dc.replace(problem, mpc=dc.replace(problem.mpc, qp_solver=qp)), controller="mpc",
                          duration=3.0) for qp in ("hpipm", "daqp")}
     h, d = runs["hpipm"], runs["daqp"]
     for r in (h, d):
         assert r["status"] == "finished" and r["failed_steps"] == 0 and r["command_bound_violation"] <= 1e-9
-    assert abs(h["rms_end_effector_error_m"] - d["rms_end_effector_error_m"]) < 1e-8
-    assert abs(h["max_end_effector_error_m"] - d["max_end_effector_error_m"]) < 1e-8
-    assert abs(h["thruster_energy_J"] - d["thruster_energy_J"]) < 1e-6 * d["thruster_energy_J"]
+    assert abs(h["rms_end_effector_error_m"] - d["rms_end_effector_error_m"]) < 1e-12
+    assert abs(h["max_end_effector_error_m"] - d["max_end_effector_error_m"]) < 1e-12
+    assert abs(h["thruster_energy_J"] - d["thruster_energy_J"]) < 1e-10 * d["thruster_energy_J"]
 
 
 def test_compiled_and_interpreted_stagewise_data_agree(problem):

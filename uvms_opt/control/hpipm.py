@@ -9,7 +9,8 @@ predictive control", IFAC 2020) solves the stage-wise QP
          lg_k <= C_k x_k + D_k u_k <= ug_k                    (k = 0..N)
 
 by a primal-dual interior point whose Newton systems are block-tridiagonal and solved by a
-Riccati recursion: the work per iteration is linear in ``N``.  CasADi's ``hpipm`` ``conic``
+Riccati recursion: the work per iteration is linear in ``N``.  Each side of each bound can be
+masked out (HPIPM's ``*_mask``: a side with no bound, since HPIPM has no infinite ones).  CasADi's ``hpipm`` ``conic``
 plugin wraps the same library through a sparse-matrix interface that allocates and converts
 per call (about 4 ms of overhead per call at N = 20 here) and, called through a function
 buffer, adds each solution into the previous one's output (CasADi 3.8.2).  :class:`OcpQP`
@@ -117,8 +118,18 @@ class OcpQP:
     iter_max : int
         Interior-point iterations at most.
     tol : float
-        Exit tolerance of the stationarity, equality, inequality and complementarity residuals
-        (HPIPM's are absolute).
+        Exit tolerance of the stationarity, equality and inequality residuals (HPIPM's are
+        absolute).
+    tol_comp : float or None
+        Exit tolerance of the complementarity residual ``max_i lam_i t_i`` (None: ``tol``).  An
+        active bound with multiplier ``lam`` ends ``t <= tol_comp / lam`` inside its bound, so
+        this is the tolerance that sets how exactly the active set is met.
+    lam_min : float or None
+        Floor of the multipliers (HPIPM's ``lam_min``; None: the mode's, 1e-16 in ``balance``).
+        An inactive bound ``d`` away keeps a complementarity residual of at least ``lam_min d``:
+        at 1e-16 a ``tol_comp`` of 1e-12 cannot be met with a bound more than 1e4 away.  (The
+        slacks' floor ``t_min`` stays the mode's: lowered alike, a zero-width box, ``lb = ub``,
+        stalls the interior point.)
 
     Attributes
     ----------
@@ -129,11 +140,17 @@ class OcpQP:
         (N+1, max nbx) int32, ``lbx``, ``ubx`` likewise, ``idxbu``/``lbu``/``ubu`` (N+1, max nbu),
         ``C`` (N+1, nx, max ng), ``D`` (N+1, nu, max ng), ``lg``, ``ug`` (N+1, max ng)
         (largest dimensions).
+    lbx_mask, ubx_mask, lbu_mask, ubu_mask, lg_mask, ug_mask : ndarray
+        1 where the bound of the same place holds, 0 where HPIPM drops it: a side with no bound
+        (HPIPM has no infinite bounds, and a finite stand-in far away would hold the
+        complementarity residual up, see ``lam_min``).  All ones at first; handed to HPIPM with
+        the indices by :meth:`set_indices`.
     u, x : ndarray
         The solution after :meth:`solve`: ``u`` (N+1, nu), ``x`` (N+1, nx).
     """
 
-    def __init__(self, nx, nu, nbx, nbu, ng, mode: str = "speed", iter_max: int = 50, tol: float = 1e-8):
+    def __init__(self, nx, nu, nbx, nbu, ng, mode: str = "speed", iter_max: int = 50, tol: float = 1e-8,
+                 tol_comp: float | None = None, lam_min: float | None = None):
         lib = self._lib = library()
         N = len(nx) - 1
         self.N = N
@@ -148,6 +165,9 @@ class OcpQP:
         self.idxbu, self.lbu, self.ubu = np.zeros((N + 1, BU), np.int32), np.zeros((N + 1, BU)), np.zeros((N + 1, BU))
         self.C, self.D = np.zeros((N + 1, X, G)), np.zeros((N + 1, U, G))
         self.lg, self.ug = np.zeros((N + 1, G)), np.zeros((N + 1, G))
+        self.lbx_mask, self.ubx_mask = np.ones((N + 1, BX)), np.ones((N + 1, BX))
+        self.lbu_mask, self.ubu_mask = np.ones((N + 1, BU)), np.ones((N + 1, BU))
+        self.lg_mask, self.ug_mask = np.ones((N + 1, G)), np.ones((N + 1, G))
         self.u, self.x = np.zeros((N + 1, U)), np.zeros((N + 1, X))
         self._indices_set = False
         self._mem: list[ctypes.Array] = []  # every buffer HPIPM points into, kept alive with it
@@ -169,8 +189,11 @@ class OcpQP:
         lib.d_ocp_qp_ipm_arg_create(self._dim, self._arg, buf(lib.d_ocp_qp_ipm_arg_memsize(self._dim)))
         lib.d_ocp_qp_ipm_arg_set_default(ctypes.c_int(MODES[mode]), self._arg)
         lib.d_ocp_qp_ipm_arg_set_iter_max(ctypes.byref(ctypes.c_int(iter_max)), self._arg)
-        for name in ("stat", "eq", "ineq", "comp"):
-            getattr(lib, f"d_ocp_qp_ipm_arg_set_tol_{name}")(ctypes.byref(ctypes.c_double(tol)), self._arg)
+        tols = {"stat": tol, "eq": tol, "ineq": tol, "comp": tol if tol_comp is None else tol_comp}
+        for name, value in tols.items():
+            getattr(lib, f"d_ocp_qp_ipm_arg_set_tol_{name}")(ctypes.byref(ctypes.c_double(value)), self._arg)
+        if lam_min is not None:
+            lib.d_ocp_qp_ipm_arg_set_lam_min(ctypes.byref(ctypes.c_double(lam_min)), self._arg)
         self._ws = buf(lib.d_ocp_qp_ipm_ws_strsize())
         ws_mem = buf(lib.d_ocp_qp_ipm_ws_memsize(self._dim, self._arg))
         lib.d_ocp_qp_ipm_ws_create(self._dim, self._arg, self._ws, ws_mem)
@@ -222,14 +245,22 @@ class OcpQP:
                 "ubu": nbu[k], "C": ng[k] * nx[k], "D": ng[k] * nu[k], "lg": ng[k], "ug": ng[k]}[name]
 
     def set_indices(self) -> None:
-        """Hand the bound indices ``idxbx``, ``idxbu`` to HPIPM (after changing them; they are
-        read once, at the first :meth:`solve`, otherwise)."""
+        """Hand the bound indices ``idxbx``, ``idxbu`` and the masks to HPIPM (after changing
+        them; they are read once, at the first :meth:`solve`, otherwise)."""
         lib, qp = self._lib, self._qp
+        _, _, nbx, nbu, ng, _ = self._dims
         for k in range(self.N + 1):
-            if self._dims[2][k]:
+            if nbx[k]:
                 lib.d_ocp_qp_set_idxbx(ctypes.c_int(k), self.idxbx[k].ctypes.data_as(_ip), qp)
-            if self._dims[3][k]:
+                lib.d_ocp_qp_set_lbx_mask(ctypes.c_int(k), self.lbx_mask[k].ctypes.data_as(_dp), qp)
+                lib.d_ocp_qp_set_ubx_mask(ctypes.c_int(k), self.ubx_mask[k].ctypes.data_as(_dp), qp)
+            if nbu[k]:
                 lib.d_ocp_qp_set_idxbu(ctypes.c_int(k), self.idxbu[k].ctypes.data_as(_ip), qp)
+                lib.d_ocp_qp_set_lbu_mask(ctypes.c_int(k), self.lbu_mask[k].ctypes.data_as(_dp), qp)
+                lib.d_ocp_qp_set_ubu_mask(ctypes.c_int(k), self.ubu_mask[k].ctypes.data_as(_dp), qp)
+            if ng[k]:
+                lib.d_ocp_qp_set_lg_mask(ctypes.c_int(k), self.lg_mask[k].ctypes.data_as(_dp), qp)
+                lib.d_ocp_qp_set_ug_mask(ctypes.c_int(k), self.ug_mask[k].ctypes.data_as(_dp), qp)
         self._indices_set = True
 
     def solve(self) -> bool:

@@ -37,13 +37,23 @@ from uvms_opt.dynamics.integrators import RK4_NODES, RK4_WEIGHTS
 #: HPIPM's preset: "speed" needs 126 iterations (and then fails) on a step with every thrust
 #: limited to 3 N that "balance" solves in 19; on the default scenario's steps both take 3-6
 HPIPM_MODE = "balance"
-#: HPIPM's exit tolerances (stationarity, equalities, inequalities, complementarity): the
-#: step agrees with the dense active-set solver's to ~1e-9 relative at this setting
+#: HPIPM's exit tolerance of the stationarity, equality and inequality residuals (absolute)
 HPIPM_TOLERANCE = 1e-8
+#: HPIPM's exit tolerance of the complementarity residual: an active bound ends within
+#: ``HPIPM_COMP_TOLERANCE / lam`` of itself, so this sets how exactly the step meets the active
+#: set.  At 1e-8 the steps with thrust and state bounds active were 1e-8..4e-7 (relative) off
+#: the active set's KKT solution; at 1e-12 they are within 5e-11, for 0.1-0.35 more
+#: interior-point iterations per step on the default scenario (4.0 against 3.65-3.9)
+HPIPM_COMP_TOLERANCE = 1e-12
+#: HPIPM's floor of the multipliers (``balance``: 1e-16): an inactive bound ``d`` away keeps
+#: ``lam t >= lam_min d``, which must stay below HPIPM_COMP_TOLERANCE for every bound of a
+#: problem file (up to HPIPM_INF), not only for those within 1e4 of the iterate
+HPIPM_LAM_MIN = 1e-30
 #: interior-point iterations per QP (3-6 measured on the default scenario's RTI steps); an
 #: infeasible QP runs to this limit before the softened fallback
 HPIPM_ITER_MAX = 50
-#: a bound beyond this is clipped to it (HPIPM has no infinite bounds; the MPC's "none" is 1e20)
+#: a bound beyond this is no bound: HPIPM has none infinite (the MPC's "none" is 1e20), so the
+#: side is clipped to this stand-in and masked out
 HPIPM_INF = 1e8
 
 
@@ -171,9 +181,16 @@ class StagewiseQP:
         self._data = FastFunction(self._data_function(stage, terminal, path, h, current, w_stage, w_term))
         nb = len(sel)
         self.qp = qp = OcpQP(nx=[0] + [nx] * N, nu=[nu] * N + [0], nbx=[0] + [nb] * N, nbu=[nu] * N + [0],
-                             ng=[0] + [m] * N, mode=HPIPM_MODE, iter_max=HPIPM_ITER_MAX, tol=HPIPM_TOLERANCE)
+                             ng=[0] + [m] * N, mode=HPIPM_MODE, iter_max=HPIPM_ITER_MAX, tol=HPIPM_TOLERANCE,
+                             tol_comp=HPIPM_COMP_TOLERANCE, lam_min=HPIPM_LAM_MIN)
         qp.idxbx[1:] = sel
         qp.idxbu[:N] = np.arange(nu)
+        # the sides with no bound leave the QP (their stand-in 1e8 away, kept, would hold the
+        # complementarity residual at >= lam_min 1e8: 1e-8 at balance's floor, over the tolerance)
+        qp.lbx_mask[1:] = self.lb_x > -HPIPM_INF
+        qp.ubx_mask[1:] = self.ub_x < HPIPM_INF
+        qp.lg_mask[1:] = self.lb_c > -HPIPM_INF
+        qp.ug_mask[1:] = self.ub_c < HPIPM_INF
         self._eye_u = np.eye(nu, dtype=bool)
 
     def _data_function(self, stage, terminal, path, h, current, w_stage, w_term) -> ca.Function:
