@@ -30,7 +30,10 @@ def _comment(ident, key: str, names: list[str], runs: str) -> str:
             parts.append(f"{sym} {e.value:.6g} +- {e.std_error:.2g} {e.parameter.unit}")
         else:
             parts.append(f"{sym} kept {e.nominal:.6g} (not identified)")
-    return f"identified from {runs}: " + "; ".join(parts) + " (estimate +- standard error)"
+    how = ""
+    if ident.refinement is not None and any(n in ident.refinement.parameters for n in names):
+        how = ", refined by output error"
+    return f"identified from {runs}{how}: " + "; ".join(parts) + " (estimate +- standard error)"
 
 
 def identified_text(ident, problem) -> str:
@@ -83,6 +86,11 @@ def cmd_identify(args) -> int:
             runs.append((logs, f, tq))
         say("identifying")
         ident = estimate.identify_runs(problem, params, runs, copies=args.copies)
+        if args.refine:
+            from uvms_opt.identify.refine import refine
+
+            say("refining by output error")
+            ident = refine(ident, [r[0] for r in runs], horizon=args.refine_horizon)
         say("done")
         text = identified_text(ident, problem)
         _write_text(args.out, text)
@@ -118,6 +126,20 @@ def cmd_excite(args) -> int:
     return 0
 
 
+def _positive(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    import argparse
+    import math
+
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(x) and x > 0):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number > 0")
+    return x
+
+
 def add_identify_parser(sub) -> None:
     """Register ``identify`` and ``excite`` on the sub-parsers ``sub`` of ``uvms-opt``."""
     i = sub.add_parser("identify", help="estimate the vehicle's added mass, damping, restoring terms, the links' drag "
@@ -138,6 +160,11 @@ def add_identify_parser(sub) -> None:
                         "link_added_mass.<link>")
     i.add_argument("--copies", type=int, default=2, help="noisier copies of the runs for the noise correction "
                    "(0: none; default 2)")
+    i.add_argument("--refine", action="store_true", help="then refine the identified added masses, dampings, "
+                   "restoring terms and link factors by output error: the predicted motion of segments of the runs "
+                   "against the logged one (multiple shooting; see uvms_opt/identify/refine.py)")
+    i.add_argument("--refine-horizon", type=_positive, default=2.0, metavar="S",
+                   help="--refine: the segments' length, s (default 2)")
     i.add_argument("--out", required=True, metavar="NEW.toml", help="the problem file to write (a new file)")
     i.add_argument("--result", metavar="IDENT.json", help="also write the identification result (for 'uvms-opt "
                    "report IDENT.json [HELD.mcap ...]': fit and held-out prediction against the file's model)")

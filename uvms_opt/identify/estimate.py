@@ -27,7 +27,8 @@ chosen parameters:
   reject the problem's value is kept, however wide its interval: fixed at a wrong value it
   would pull the parameters correlated with it off (the pitch quadratic damping fixed 33 % high
   put the pitch linear damping 6 % off).  The worst is fixed at the problem's value and the
-  others refitted, until all left pass.  Unidentified parameters are named with the reason and
+  others refitted, until all left pass; the rule is applied again to the standard errors after
+  the noise correction below, which widens them.  Unidentified parameters are named with the reason and
   keep the problem's values; they are never returned as estimates;
 * **noise in the regressor**: the accelerations are derivatives of noisy velocities, so the
   regressor holds noise too and least squares shrinks the inertia towards zero (the bias
@@ -45,6 +46,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.optimize import lsq_linear, minimize
@@ -101,6 +103,8 @@ class Identification:
         RMS of the vehicle rows' residual (body FRD N, N m) with the problem's and the identified values.
     condition : float
         Condition number of the column-normalised regressor of the identified parameters.
+    refinement : uvms_opt.identify.refine.Refinement or None
+        The output-error refinement applied to the estimates (:func:`uvms_opt.identify.refine.refine`), if any.
     """
 
     estimates: tuple[Estimate, ...]
@@ -110,6 +114,7 @@ class Identification:
     rms_nominal: np.ndarray
     rms_identified: np.ndarray
     condition: float
+    refinement: Any = None
 
     @property
     def unidentified(self) -> list[str]:
@@ -130,10 +135,13 @@ class Identification:
                          "value": e.value, "std_error": e.std_error if e.identified else None,
                          "ci95": [lo, hi] if e.identified else None, "identified": e.identified,
                          "reason": e.reason})
-        return {"parameters": rows, "unidentified": self.unidentified, "runs": list(self.sources),
-                "samples": self.samples, "condition": self.condition,
-                "rms_residual_nominal": [float(x) for x in self.rms_nominal],
-                "rms_residual_identified": [float(x) for x in self.rms_identified]}
+        out = {"parameters": rows, "unidentified": self.unidentified, "runs": list(self.sources),
+               "samples": self.samples, "condition": self.condition,
+               "rms_residual_nominal": [float(x) for x in self.rms_nominal],
+               "rms_residual_identified": [float(x) for x in self.rms_identified]}
+        if self.refinement is not None:
+            out["refinement"] = self.refinement.summary()
+        return out
 
 
 def _row_rms(r: np.ndarray, rows: int = 6) -> np.ndarray:
@@ -221,21 +229,31 @@ def _select(sysm, free, reasons, theta_nom, lower, scale, sigma, lag, rel_se_max
             free[k] = False
             continue
         fit = _fit(sysm, free, theta_nom, lower, sigma, lag)
-        # a parameter whose data reject the file's value stays free however wide its interval: fixed
-        # at a wrong value it would pull the parameters correlated with it off (the 0.35 rad pitch
-        # moves of the first excitation: the pitch quadratic damping fixed 33 % high put the
-        # linear one 6 % off; an unexcited parameter is kept from this by its s.e. relative to
-        # linear moves); beyond WEAK_SE_MAX of its scale it goes regardless (an unexcited DOF)
-        rel = fit.se / scale
-        at_bound = fit.theta <= lower + 1e-9 * scale  # an interval that ignores the bound rejects nothing
-        consistent = (np.abs(fit.theta - theta_nom) <= Z95 * fit.se) | (rel > WEAK_SE_MAX) | at_bound
-        rel = np.where(free & consistent, rel, -np.inf)
-        k = int(np.argmax(rel))
-        if not rel[k] > rel_se_max:
+        k = _too_uncertain(fit, free, reasons, theta_nom, lower, scale, rel_se_max, names)
+        if k is None:
             return fit
-        reasons[k] = (f"standard error {fit.se[k]:.3g} {names[k]} is {100 * rel[k]:.0f} % of its scale "
-                      f"{scale[k]:.3g} (more than {100 * rel_se_max:g} %): the runs do not excite it")
-        free[k] = False
+
+
+def _too_uncertain(fit, free, reasons, theta_nom, lower, scale, rel_se_max, names) -> int | None:
+    """The free parameter of ``fit`` that the identifiability rule drops (``free`` and ``reasons``
+    updated), or None: the one with the largest relative standard error above ``rel_se_max``
+    among those whose interval holds the problem's value (see the module docstring)."""
+    # a parameter whose data reject the file's value stays free however wide its interval: fixed
+    # at a wrong value it would pull the parameters correlated with it off (the 0.35 rad pitch
+    # moves of the first excitation: the pitch quadratic damping fixed 33 % high put the
+    # linear one 6 % off; an unexcited parameter is kept from this by its s.e. relative to
+    # linear moves); beyond WEAK_SE_MAX of its scale it goes regardless (an unexcited DOF)
+    rel = fit.se / scale
+    at_bound = fit.theta <= lower + 1e-9 * scale  # an interval that ignores the bound rejects nothing
+    consistent = (np.abs(fit.theta - theta_nom) <= Z95 * fit.se) | (rel > WEAK_SE_MAX) | at_bound
+    rel = np.where(free & consistent, rel, -np.inf)
+    k = int(np.argmax(rel))
+    if not rel[k] > rel_se_max:
+        return None
+    reasons[k] = (f"standard error {fit.se[k]:.3g} {names[k]} is {100 * rel[k]:.0f} % of its scale "
+                  f"{scale[k]:.3g} (more than {100 * rel_se_max:g} %): the runs do not excite it")
+    free[k] = False
+    return k
 
 
 def _extrapolated(fit, problem, params, noisier, theta_lin, free, theta_nom, lower, sigma, lag) -> _Fit:
@@ -361,8 +379,12 @@ def identify(problem, params: Sequence[Parameter], samples: Sequence[Samples], *
         theta_lin = fit.theta
         if all(p.affine for p, f in zip(params, free) if f) or step < 1e-6:
             break
-    if len(noisier) and free.any():
+    while len(noisier) and free.any():
         fit = _extrapolated(fit, problem, params, noisier, theta_lin, free, theta_nom, lower, sigma, lag)
+        # the rule once more on the corrected standard errors (the copies' spread widens them)
+        if _too_uncertain(fit, free, reasons, theta_nom, lower, scale, rel_se_max, names) is None:
+            break
+        fit = _select(sysm, free, reasons, theta_nom, lower, scale, sigma, lag, rel_se_max, names)
     fit = _psd(problem, params, sysm, fit, free, lower)
     identified = problem_with(problem, [p for p in params if p.group != "thruster_gain"],
                               np.array([t for p, t in zip(params, fit.theta) if p.group != "thruster_gain"]))

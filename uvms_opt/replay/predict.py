@@ -45,12 +45,20 @@ def _lagrange(s, h):
     return (2 * (s - h / 2) * (s - h) / (h * h), -4 * s * (s - h) / (h * h), 2 * s * (s - h / 2) / (h * h))
 
 
-def step_function(model, current=None) -> ca.Function:
+def step_function(model, current=None, acceleration=None, parameters=None) -> ca.Function:
     """CasADi ``step(x, u) -> x_next``: one RK4 step of the vehicle state ``x`` (13, see the
     module docstring) over ``h = u[0]`` s, with ``u = [h; u0; u_mid; u1]`` the arm motion
     ``[q; qdot; qddot; tau_r]`` (3N + 6 each) at the step's start, middle and end, in the
-    constant NED water velocity ``current`` (3, m/s; None: the model's)."""
+    constant NED water velocity ``current`` (3, m/s; None: the model's).
+
+    ``acceleration``, optional, replaces :func:`~uvms_opt.dynamics.prescribed.prescribed_acceleration`
+    of ``model``: a callable ``(q, eta, nu, qdot, qddot, tau_r, current, rotation) -> nu_dot`` on
+    CasADi SX; when it holds the SX symbol ``parameters`` (e.g. model parameters), the function is
+    ``step(x, u, p)``."""
     n = model.n_joints
+    if acceleration is None:
+        def acceleration(q, eta, nu, qdot, qddot, tau_r, cur, rotation):
+            return prescribed_acceleration(model, q, eta, nu, qdot, qddot, tau_r, cur, rotation=rotation)
     cur = None if current is None else ca.DM(np.asarray(current, float).reshape(3))
     nq = 3 * n + 6
     x = ca.SX.sym("x", NX)
@@ -64,15 +72,16 @@ def step_function(model, current=None) -> ca.Function:
         a = w[0] * nodes[0] + w[1] * nodes[1] + w[2] * nodes[2]
         R = sp.quaternion_to_rotation(B, qt)
         eta = ca.vertcat(p, 0, 0, 0)  # angles unused: the rotation is given
-        nu_dot = prescribed_acceleration(model, a[0:n], eta, nu, a[n:2 * n], a[2 * n:3 * n], a[3 * n:], cur,
-                                         rotation=R)
+        nu_dot = acceleration(a[0:n], eta, nu, a[n:2 * n], a[2 * n:3 * n], a[3 * n:], cur, R)
         return ca.vertcat(1, R @ nu[0:3], sp.quaternion_rate(B, qt, nu[3:6]), nu_dot)
 
     def unit_quaternion(xs):
         return ca.vertcat(xs[0:4], xs[4:8] / ca.norm_2(xs[4:8]), xs[8:])
 
     xn = rk4(f, ca.vertcat(0, x), None, h, 1, post=unit_quaternion)
-    return ca.Function("replay_step", [x, u], [xn[1:]], ["x", "u"], ["x_next"])
+    if parameters is None:
+        return ca.Function("replay_step", [x, u], [xn[1:]], ["x", "u"], ["x_next"])
+    return ca.Function("replay_step", [x, u, parameters], [xn[1:]], ["x", "u", "p"], ["x_next"])
 
 
 @dataclass(frozen=True)
