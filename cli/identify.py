@@ -31,7 +31,7 @@ def _comment(ident, key: str, names: list[str], runs: str) -> str:
         else:
             parts.append(f"{sym} kept {e.nominal:.6g} (not identified)")
     how = ""
-    if ident.refinement is not None and any(n in ident.refinement.parameters for n in names):
+    if ident.refinement is not None and ident.refinement.kept and any(n in ident.refinement.parameters for n in names):
         how = ", refined by output error"
     return f"identified from {runs}{how}: " + "; ".join(parts) + " (estimate +- standard error)"
 
@@ -109,6 +109,13 @@ def cmd_identify(args) -> int:
                   f"{row['std_error']:.2g} {row['unit']}")
         else:
             print(f"{row['name']:28s} {row['nominal']:12.6g}    kept: {row['reason']}")
+    ref = summary.get("refinement")
+    if ref is not None:
+        print(f"output-error refinement of {len(ref['parameters'])} parameters over {ref['segments']} segments: "
+              f"{ref['iterations']} iterations, sigma^2 {ref['sigma2']:.3g}, "
+              + ("kept" if ref["kept"] else f"not kept: {ref['reason']}"))
+    elif args.refine:
+        print("output-error refinement: no identified parameter to refine")
     print(f"{len(ident.sources)} run(s), {ident.samples} samples -> {args.out}", file=sys.stdout)
     return 0
 

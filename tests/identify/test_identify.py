@@ -157,6 +157,31 @@ def test_pure_surge_names_the_unidentifiable(runs):
     assert abs(res.value("added_mass.surge").value - 1.3 * 6.36) < 0.05 * 1.3 * 6.36
 
 
+def test_identifiability_rule_applies_after_the_noise_correction(runs, monkeypatch):
+    """A parameter whose standard error the noise correction (SIMEX) widens past the rule's
+    bound is named as not identified and keeps the file's value, not returned with the wide
+    interval: the rule runs on the final standard errors."""
+    import dataclasses
+
+    nominal = runs["nominal"]
+    logs, _ = data.load_run(runs["surge"], nominal)
+    real = estimate._extrapolated
+
+    def widened(fit, problem, params, *args):
+        out = real(fit, problem, params, *args)
+        k = [p.name for p in params].index("added_mass.surge")
+        se = out.se.copy()
+        se[k] = 0.3 * abs(out.theta[k])  # 30 % of its value: beyond the 20 % that drops it regardless
+        return dataclasses.replace(out, se=se)
+
+    monkeypatch.setattr(estimate, "_extrapolated", widened)
+    res = estimate.identify_runs(nominal, parameters.select(nominal, "vehicle"), [(H.noisy(logs, 3), None)])
+    e = res.value("added_mass.surge")
+    assert not e.identified and "standard error" in e.reason, e
+    assert e.value == e.nominal and np.isnan(e.std_error)
+    assert res.value("quadratic_damping.surge").identified  # the others refitted without it
+
+
 def test_excite_text_moves_every_dof_within_the_thrust(tmp_path):
     """Each vehicle DOF, then each joint, moves in turn; the time-scaled reference keeps the
     vehicle's demand within half the thrust capacity; joint targets stay inside the limits."""

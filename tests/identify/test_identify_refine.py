@@ -61,20 +61,24 @@ def short_run(tmp_path_factory):
     return nominal, plant, logs
 
 
-def _shooting(problem, logs, names, horizon=1.0):
+def _shooting(problem, logs, names, horizon=1.0, at=None):
+    """The interpreted shooting of ``logs`` with ``problem``'s model, its parameters at the
+    values of ``at`` (default: its own), the ``names`` refined."""
     every = [p for p in parameters.all_parameters(problem) if p.group in refine.GROUPS]
     cols = [[p.name for p in every].index(n) for n in names]
     seg = refine._segments(logs, horizon)
-    return refine._Shooting(problem, every, parameters.values(problem, every), cols, [seg], compile=False), seg
+    values = parameters.values(problem if at is None else at, every)
+    return refine._Shooting(problem, every, values, cols, [seg], compile=False), seg
 
 
 def test_shooting_residuals_are_the_replay_prediction(short_run):
-    """With the plant's values and the logged initial states, the weighted residuals are the
-    replay predictor's errors (the plant's problem rebuilt) times the channels' weights, to 1e-9
-    of the weighted scale; the initial sample's residual is zero."""
+    """The file's model with the plant's values (every vehicle parameter and the upper arm's
+    C_D) and the logged initial states: the weighted residuals are the replay predictor's
+    errors with the plant's problem times the channels' weights, to 1e-9 of the weighted scale;
+    the initial sample's residual is zero."""
     nominal, plant, logs = short_run
     names = ["added_mass.surge", "quadratic_damping.surge", "restoring.moment_y"]
-    sh, seg = _shooting(plant, logs, names)
+    sh, seg = _shooting(nominal, logs, names, at=plant)
     theta = parameters.values(plant, parameters.select(plant, ",".join(names)))
     (r, Jx, Jt), = sh.residuals(theta, [seg.Y[:, 0, :].copy()])
     assert r.shape == (seg.count, 9 * (seg.L + 1)) and Jx.shape[2] == 9 and Jt.shape[2] == 3
@@ -199,18 +203,21 @@ def test_refine_horizon_must_be_positive(capsys):
 
 @pytest.mark.slow
 def test_refinement_of_the_excitation_run(tmp_path):
-    """From the noisy excitation run's least squares (vehicle parameters): the refinement is
-    kept, every refined added mass and quadratic damping within 2 % of the plant's (the least
+    """From the noisy excitation run's least squares (vehicle parameters and the links' C_D,
+    the latter refined with their estimates as a prior): the refinement is kept, every refined
+    added mass and quadratic damping within 2 % of the plant's (the least
     squares' bound is 5 %), at least 90 % of the 95 % intervals cover the plant's values, the
     residuals' variance per degree of freedom is that of the stated noise (0.9-1.1), the added
     masses' standard errors below the least squares', and the held-out prediction no worse than
     the least squares' (measured: see the README)."""
     nominal = H.excitation(H.nominal())
     plant = H.plant(nominal)
-    logs, _ = data.load_run(H.run(plant, tmp_path / "excite.mcap"), nominal)
+    run = H.run(plant, tmp_path / "excite.mcap")
+    logs, _ = data.load_run(run, nominal)
+    tq = data.load_joint_torque(run, nominal, logs)
     logs = H.noisy(logs, 1)
-    params = parameters.select(nominal, "vehicle")
-    ls = estimate.identify_runs(nominal, params, [(logs, None)])
+    params = parameters.select(nominal, "vehicle,link_drag")
+    ls = estimate.identify_runs(nominal, params, [(logs, None, tq)])
     oe = refine.refine(ls, [logs])
     info = oe.refinement
     assert info.kept and info.converged, info.reason

@@ -9,6 +9,7 @@ ROS 2 bag read through a mapping file into the same logs), :mod:`~uvms_opt.ident
 (the regressor of the vehicle and joint rows of the inverse dynamics, by differences of the
 model), :mod:`~uvms_opt.identify.estimate` (bounded least squares, M_A >= 0, standard errors, the
 parameters the data cannot identify), :mod:`~uvms_opt.identify.excite` (the excitation scenario),
+:mod:`~uvms_opt.identify.refine` (the output-error refinement by multiple shooting, ``--refine``),
 :mod:`~uvms_opt.identify.validate` (multi-step prediction of held-out runs),
 :mod:`~uvms_opt.identify.report` (the result file and its ``uvms-opt report`` page).
 """

@@ -38,12 +38,16 @@ segments (Bock's generalised Gauss-Newton for parameter estimation):
   ``sigma^2`` the residuals' mean square per degree of freedom (1 when the noise levels are right).
 
 Only the parameters the least squares identified are refined (the others keep the values it
-gave them), and only the vehicle's (:data:`GROUPS`): not the links' drag and added-mass factors,
-identified by the least squares from the logged joint torques, which the predicted vehicle
-motion does not use (on the test excitation run the output error placed two of the four links'
-C_D less precisely than the least squares); not the joints' friction and armature (the arm's
-motion is prescribed by the log); not the thruster gains (no problem field); not the
-off-diagonal added masses (whose positive-definiteness the box bounds do not keep).
+gave them), and only those the vehicle's motion depends on (:data:`GROUPS`): not the joints'
+friction and armature (the arm's motion is prescribed by the log), not the thruster gains (no
+problem field), not the off-diagonal added masses (whose positive-definiteness the box bounds do
+not keep).  The links' drag and added-mass factors (:data:`PRIOR_GROUPS`) are identified by the
+least squares mainly from the logged joint torques, which the predicted vehicle motion does not
+use: they are refined with their least-squares estimate and standard error as a Gaussian prior
+(one more residual block), so that what the joint torques say about them is kept and their
+uncertainty passes into the vehicle parameters' standard errors (held fixed at their estimates
+instead, the upper arm's C_D 2 % off put a quarter of the excitation test's intervals off the
+plant's values).
 
 **Consistency with the least squares** (:func:`consistent`): the output error predicts every
 degree of freedom with the whole model, so a parameter the runs did not identify, left at a
@@ -78,7 +82,9 @@ from uvms_opt.replay.runs import RunLogs, run_motion
 #: s, the default length of a segment
 HORIZON_S = 2.0
 #: the parameter groups the refinement adjusts (those the predicted vehicle motion depends on)
-GROUPS = ("added_mass", "linear_damping", "quadratic_damping", "restoring")
+#: the groups refined with their least-squares estimate as a prior (the joint torques' information)
+PRIOR_GROUPS = ("link_drag", "link_added_mass")
+GROUPS = ("added_mass", "linear_damping", "quadratic_damping", "restoring", *PRIOR_GROUPS)
 #: the family-wise probability of rejecting a consistent refinement (see :func:`consistent`)
 ALPHA = 0.01
 #: Gauss-Newton iterations at most
@@ -152,11 +158,12 @@ def _observed(x):
 def sensitivity_step(problem, params) -> ca.Function:
     """``oe_step(x, S, u, theta, current) -> (x_next, S_next, y, Y)``: one RK4 step of the
     predictor (:func:`uvms_opt.replay.predict.step_function`) in the NED water velocity
-    ``current`` (3, m/s) with the parameters ``theta`` symbolic (:func:`parametric_acceleration`),
-    its sensitivities ``S`` (13 x (9 + p): to a segment's free initial state and to ``theta``)
-    carried along, and the observation ``y = [nu; Euler angles]`` (9) of ``x_next`` with its
-    sensitivity ``Y`` (9 x (9 + p)).  It depends on the problem and the parameters' names only,
-    so its compiled library is reused for every identification of that robot."""
+    ``current`` (3, m/s) with the parameters ``theta`` of ``params`` symbolic
+    (:func:`parametric_acceleration`), its sensitivities ``S`` (13 x (9 + p): to a segment's free
+    initial state and to ``theta``) carried along, and the observation ``y = [nu; Euler
+    angles]`` (9) of ``x_next`` with its sensitivity ``Y`` (9 x (9 + p)).  It depends on the
+    problem and the parameters' names only, so its compiled library is reused for every
+    identification of that robot."""
     theta, acc = parametric_acceleration(problem, params)
     cur = ca.SX.sym("current", 3)
 
@@ -221,13 +228,17 @@ def _segments(logs: RunLogs, horizon: float) -> _Segments:
 class _Shooting:
     """The segments of every run integrated with their sensitivities, one call per run: the
     model's parameters ``params`` at ``theta_full`` but the ``columns`` refined (indices into
-    ``params``), whose values :meth:`residuals` takes."""
+    ``params``), whose values :meth:`residuals` takes.  ``prior``, optional: ``(mask, mean,
+    sd)`` over the refined parameters, a Gaussian prior on the masked ones, appended to the
+    residuals as one more block (one pseudo-segment without a state of its own)."""
 
-    def __init__(self, problem, params, theta_full, columns, segments: Sequence[_Segments], compile: bool = True):
+    def __init__(self, problem, params, theta_full, columns, segments: Sequence[_Segments], compile: bool = True,
+                 prior=None):
         self.segments = tuple(segments)
         self.p = len(params)
         self.theta_full = np.asarray(theta_full, float).copy()
         self.columns = np.asarray(columns, int)
+        self.prior = prior
         step = sensitivity_step(problem, params)
         if compile:
             step = compile_functions([step], "uvms_identify_oe", optimize="-O1")[0]["oe_step"]
@@ -240,6 +251,10 @@ class _Shooting:
             out = acc(x0, S0, U, ca.repmat(th, 1, n), ca.repmat(ca.DM(seg.logs.current), 1, n))
             one = ca.Function("oe_one", [x0, S0, U, th], [out[2], out[3]])
             self.fns.append(one.map(seg.count, "thread", 2))
+
+    def initial_states(self) -> list[np.ndarray]:
+        """The segments' logged initial states (count, 9) per run (and the prior's empty one)."""
+        return [s.Y[:, 0, :].copy() for s in self.segments] + ([np.zeros((1, NX))] if self.prior else [])
 
     def residuals(self, theta: np.ndarray, states: Sequence[np.ndarray]):
         """Per run: ``(r (count, m), Jx (count, m, 9), Jt (count, m, k))`` with the refined
@@ -267,6 +282,11 @@ class _Shooting:
             r = (e * seg.weight).reshape(c, -1)
             J = (J * seg.weight[None, None, :, None]).reshape(c, -1, d)
             out.append((r, J[:, :, :NX], J[:, :, NX + self.columns]))
+        if self.prior is not None:
+            mask, mean, sd = self.prior
+            k = len(theta)
+            out.append((np.where(mask, (theta - mean) / sd, 0.0)[None, :], np.zeros((1, k, NX)),
+                        np.diag(np.where(mask, 1.0 / sd, 0.0))[None]))
         return out
 
 
@@ -393,13 +413,15 @@ def gauss_newton(shooting: _Shooting, theta: np.ndarray, states: list[np.ndarray
     return theta, states, blocks, it, converged, start
 
 
-def _covariance(blocks) -> tuple[np.ndarray, float]:
+def _covariance(blocks, runs: int) -> tuple[np.ndarray, float]:
     """``(sigma^2 H^-1 (p, p), sigma^2)``: the parameters' covariance from the undamped reduced
-    Gauss-Newton matrix at the solution, ``sigma^2`` the cost per degree of freedom."""
+    Gauss-Newton matrix at the solution (a prior block after the ``runs`` data blocks included),
+    ``sigma^2`` the data's cost per degree of freedom."""
     H, _, _ = _reduced(blocks, 0.0)
-    m = sum(r.size for r, _, _ in blocks)
-    n = sum(r.shape[0] for r, _, _ in blocks) * NX + H.shape[0]
-    sigma2 = _cost(blocks) / max(m - n, 1)
+    data = blocks[:runs]
+    m = sum(r.size for r, _, _ in data)
+    n = sum(r.shape[0] for r, _, _ in data) * NX + H.shape[0]
+    sigma2 = _cost(data) / max(m - n, 1)
     return np.linalg.pinv(H) * sigma2, sigma2
 
 
@@ -443,8 +465,8 @@ def refine(ident: Identification, runs: Sequence[RunLogs], *, horizon: float = H
         return ident
     params = [est[k].parameter for k in idx]
     theta = np.array([est[k].value for k in idx])
-    # the model of every vehicle parameter, based at the file's values (its compiled library is
-    # the same for every identification of this robot); the ones not refined held at their values
+    # the model of every parameter of GROUPS, based at the file's values: its compiled library is
+    # the same for every identification of this robot; the ones not refined held at their values
     every = [p for p in all_parameters(ident.problem) if p.group in GROUPS]
     names_all = [p.name for p in every]
     current = values(ident.problem, every)
@@ -457,27 +479,32 @@ def refine(ident: Identification, runs: Sequence[RunLogs], *, horizon: float = H
     lower = np.array([p.lower for p in params])
     scale = np.maximum(np.abs(theta), floors(base, params))
     segments = [_segments(logs, horizon) for logs in runs]
-    states = [s.Y[:, 0, :].copy() for s in segments]
-    shooting = _Shooting(base, every, current, columns, segments, compile=compile)
+    mask = np.array([p.group in PRIOR_GROUPS for p in params])
+    prior = (mask, theta.copy(), np.array([est[k].std_error for k in idx])) if mask.any() else None
+    shooting = _Shooting(base, every, current, columns, segments, compile=compile, prior=prior)
+    states = shooting.initial_states()
     theta, states, blocks, total_it, converged, start = gauss_newton(shooting, theta, states, lower, scale,
                                                                      max_iterations)
-    cov, sigma2 = _covariance(blocks)
+    cov, sigma2 = _covariance(blocks, len(segments))
     se = np.sqrt(np.maximum(np.diag(cov), 0.0))
     names = tuple(p.name for p in params)
     ok, why = consistent(names, [est[k].value for k in idx], [est[k].std_error for k in idx], theta, se)
     if not converged:
-        ok, why = False, f"the Gauss-Newton did not converge in {total_it} iterations: kept the least squares"
+        why = f"the Gauss-Newton did not converge in {total_it} iterations" + (f"; {why}" if why else
+                                                                                ": kept the least squares")
+        ok = False
     if ok:
         for j, k in enumerate(idx):
             est[k] = dataclasses.replace(est[k], value=float(theta[j]), std_error=float(se[j]))
     veh = [e for e in est if e.parameter.group != "thruster_gain"]
     new_problem = problem_with(ident.problem, [e.parameter for e in veh], np.array([e.value for e in veh]))
-    rms = np.sqrt(np.mean(np.vstack([r.reshape(-1, NX) for r, _, _ in blocks]) ** 2, axis=0))
-    info = Refinement(names, float(start), _cost(blocks), total_it, sum(s.count for s in segments), horizon,
-                      converged, sigma2, tuple(float(x) for x in rms), tuple(float(x) for x in theta),
+    rms = np.sqrt(np.mean(np.vstack([r.reshape(-1, NX) for r, _, _ in blocks[:len(segments)]]) ** 2, axis=0))
+    info = Refinement(names, float(start), _cost(blocks[:len(segments)]), total_it,
+                      sum(s.count for s in segments), horizon, converged, sigma2,
+                      tuple(float(x) for x in rms), tuple(float(x) for x in theta),
                       tuple(float(x) for x in se), ok, why)
     return dataclasses.replace(ident, estimates=tuple(est), problem=new_problem, refinement=info)
 
 
-__all__ = ["ALPHA", "GROUPS", "HORIZON_S", "MAX_ITERATIONS", "Refinement", "consistent",
+__all__ = ["ALPHA", "GROUPS", "PRIOR_GROUPS", "HORIZON_S", "MAX_ITERATIONS", "Refinement", "consistent",
            "gauss_newton", "parametric_acceleration", "refine", "sensitivity_step"]

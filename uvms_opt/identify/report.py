@@ -142,6 +142,17 @@ def _runs(doc, held, nominal):
     return held_logs or [(doc["runs"][0], load_run(doc["runs"][0], nominal, mapping=mapping)[0])], bool(held_logs)
 
 
+def _refinement_lines(doc) -> list[str]:
+    """The summary's line on the output-error refinement (none without one)."""
+    ref = doc.get("refinement")
+    if not ref:
+        return []
+    state = "kept" if ref["kept"] else f"not kept ({ref['reason']})"
+    return [f"- output-error refinement ({ref['horizon_s']:g} s segments, {ref['segments']} of them) of "
+            f"{len(ref['parameters'])} parameters: {ref['iterations']} Gauss-Newton iterations, sigma^2 "
+            f"{ref['sigma2']:.3g}, {state}"]
+
+
 def _table(doc) -> list[str]:
     out = ["| parameter | unit | file | estimate | s.e. | 95 % interval | |", "|---|---|---|---|---|---|---|"]
     for r in doc["parameters"]:
@@ -188,7 +199,8 @@ def report_identification(result, held=(), out_dir="report", *, force: bool = Fa
             what = "held-out" if is_held else "fitted (no held-out run given)"
             text = [f"# Identification: {doc['problem']}", "", f"- runs fitted: {', '.join(doc['runs'])}",
                     f"- samples: {doc['samples']}, condition number {doc['condition']:.3g}",
-                    f"- unidentified (kept): {', '.join(doc['unidentified']) or 'none'}", "", *_table(doc), "",
+                    f"- unidentified (kept): {', '.join(doc['unidentified']) or 'none'}", *_refinement_lines(doc), "",
+                    *_table(doc), "",
                     f"## Prediction of {what} runs ({HORIZON_S:g} s segments, body-velocity RMS error)", "",
                     "| run | model | " + " | ".join(f"{d} ({u})" for d, u in zip(DOFS, _UNITS)) + " | figure |",
                     "|---|---|" + "---|" * 7]
