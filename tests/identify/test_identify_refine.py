@@ -6,6 +6,7 @@ the noisy excitation run of the plant of tests/identify/identify_helpers.py and 
 pure-surge run."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -248,23 +249,57 @@ def test_refinement_of_the_excitation_run(tmp_path):
 
 
 @pytest.mark.slow
-def test_pure_surge_refinement_is_refused_and_the_cli_says_so(tmp_path, capsys):
+def test_pure_surge_refinement_is_refused(tmp_path):
     """A pure-surge run leaves the other DOFs at the file's wrong values: the output error
-    disagrees with the least squares on the surge terms, so the refinement is not kept, the
-    estimates and the written file are the least squares', and the JSON says why."""
-    from uvms_opt.cli.main import main
-
+    disagrees with the least squares on the surge terms (within 10 iterations), so the
+    refinement is not kept and the estimates are the least squares'."""
     nominal = H.nominal()
     run = H.run(H.plant(H.surge_only(nominal)), tmp_path / "surge.mcap")
-    prob = tmp_path / "nominal.toml"
-    prob.write_text(nominal.text)
     logs, _ = data.load_run(run, nominal)
     logs = H.noisy(logs, 3)
     ls = estimate.identify_runs(nominal, parameters.select(nominal, "vehicle"), [(logs, None)])
-    oe = refine.refine(ls, [logs])
+    oe = refine.refine(ls, [logs], max_iterations=10)
     assert not oe.refinement.kept and "added_mass.surge" in oe.refinement.reason
     assert oe.estimates == ls.estimates
-    assert main(["identify", str(prob), run, "--refine", "--json", "--out", str(tmp_path / "new.toml")]) == 0
-    out = json.loads(capsys.readouterr().out)
-    assert out["refinement"]["kept"] is False and "added_mass.surge" in out["refinement"]["reason"]
-    assert "refined by output error" not in (tmp_path / "new.toml").read_text()
+    assert np.array_equal(oe.problem.vehicle.added_mass, ls.problem.vehicle.added_mass)
+
+
+def _refinement(ident, kept: bool):
+    """A :class:`Refinement` of ``ident``'s identified surge added mass, 1 % up."""
+    e = ident.value("added_mass.surge")
+    return refine.Refinement(("added_mass.surge",), 2.0, 1.0, 3, 7, 2.0, True, 1.0, (1.0,) * 9,
+                             (1.01 * e.value,), (0.1 * e.std_error,), kept, "" if kept else "disagrees: z = 9")
+
+
+def test_cli_refine_writes_says_and_comments(tmp_path, capsys, monkeypatch):
+    """``identify --refine`` calls the refinement with the runs and ``--refine-horizon``; the JSON
+    carries it; the written file's comment says "refined by output error" only on the values of
+    a refinement that was kept (the refinement itself: the slow tests above)."""
+    from uvms_opt.cli.main import main
+    from uvms_opt.identify import refine as refine_module
+
+    nominal = H.nominal()
+    run = H.run(H.plant(H.surge_only(nominal, distance=0.8, duration=8.0)), tmp_path / "surge.mcap")
+    prob = tmp_path / "nominal.toml"
+    prob.write_text(nominal.text)
+    for kept in (True, False):
+        calls = []
+
+        def fake(ident, runs, horizon=refine.HORIZON_S, kept=kept, calls=calls):
+            calls.append((len(runs), horizon))
+            info = _refinement(ident, kept)
+            if not kept:
+                return dataclasses.replace(ident, refinement=info)
+            est = tuple(dataclasses.replace(e, value=info.values[0]) if e.parameter.name == "added_mass.surge" else e
+                        for e in ident.estimates)
+            return dataclasses.replace(ident, estimates=est, refinement=info)
+
+        monkeypatch.setattr(refine_module, "refine", fake)
+        out = tmp_path / f"new_{kept}.toml"
+        assert main(["identify", str(prob), run, "--params", "added_mass.surge,quadratic_damping.surge", "--refine",
+                     "--refine-horizon", "1.5", "--json", "--out", str(out)]) == 0
+        doc = json.loads(capsys.readouterr().out)
+        assert calls == [(1, 1.5)]
+        assert doc["refinement"]["kept"] is kept and doc["refinement"]["parameters"] == ["added_mass.surge"]
+        line = next(ln for ln in out.read_text().splitlines() if ln.startswith("added_mass"))
+        assert ("refined by output error" in line) is kept, line

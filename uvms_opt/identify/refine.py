@@ -81,9 +81,9 @@ from uvms_opt.replay.runs import RunLogs, run_motion
 
 #: s, the default length of a segment
 HORIZON_S = 2.0
-#: the parameter groups the refinement adjusts (those the predicted vehicle motion depends on)
 #: the groups refined with their least-squares estimate as a prior (the joint torques' information)
 PRIOR_GROUPS = ("link_drag", "link_added_mass")
+#: the parameter groups the refinement adjusts (those the predicted vehicle motion depends on)
 GROUPS = ("added_mass", "linear_damping", "quadratic_damping", "restoring", *PRIOR_GROUPS)
 #: the family-wise probability of rejecting a consistent refinement (see :func:`consistent`)
 ALPHA = 0.01
@@ -241,7 +241,8 @@ class _Shooting:
         self.prior = prior
         step = sensitivity_step(problem, params)
         if compile:
-            step = compile_functions([step], "uvms_identify_oe", optimize="-O1")[0]["oe_step"]
+            # -O0: 20 s to compile its 12 MB of C against 180 s at -O1, for a step 1.3x slower
+            step = compile_functions([step], "uvms_identify_oe", optimize="-O0")[0]["oe_step"]
         self.fns = []
         for seg in self.segments:
             n = seg.L * seg.sps
