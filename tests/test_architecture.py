@@ -5,7 +5,7 @@ from a layer above its own (lazy imports inside functions included).
 The layers, lowest first (README, "Architecture"):
 
     errors, _version, signals  <  dynamics  <  config  <  robot  <  testing  <  ocp  <  control
-    <  planning  <  results  <  sim  <  replay  <  sweep  <  jobs  <  cli
+    <  planning  <  results  <  sim  <  replay  <  identify  <  sweep  <  jobs  <  cli
 
 A module may import from its own subpackage and from any layer to its left.  The package
 root (``uvms_opt/__init__.py``) is the public entry point and may import anything.
