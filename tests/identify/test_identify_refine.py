@@ -303,3 +303,19 @@ def test_cli_refine_writes_says_and_comments(tmp_path, capsys, monkeypatch):
         assert doc["refinement"]["kept"] is kept and doc["refinement"]["parameters"] == ["added_mass.surge"]
         line = next(ln for ln in out.read_text().splitlines() if ln.startswith("added_mass"))
         assert ("refined by output error" in line) is kept, line
+
+
+def test_report_summary_line_of_a_refinement():
+    """The report's summary line states the refinement's segments, iterations, sigma^2 and whether
+    it was kept (with the reason when not); none without a refinement."""
+    from uvms_opt.identify.report import _refinement_lines
+
+    info = refine.Refinement(("added_mass.surge", "linear_damping.surge"), 5.0, 4.0, 4, 44, 2.0, True, 0.997,
+                             (1.0,) * 9, (8.27, 10.47), (0.02, 0.13), True)
+    (line,) = _refinement_lines({"refinement": info.summary()})
+    assert "2 s segments, 44 of them" in line and "of 2 parameters" in line and "4 Gauss-Newton iterations" in line
+    assert "sigma^2 0.997" in line and line.endswith("kept")
+    bad = dataclasses.replace(info, kept=False, reason="disagrees: added_mass.surge z = 9")
+    (line,) = _refinement_lines({"refinement": bad.summary()})
+    assert line.endswith("not kept (disagrees: added_mass.surge z = 9)")
+    assert _refinement_lines({}) == []
