@@ -47,6 +47,16 @@ def doc_tables() -> tuple[dict[str, dict], dict[str, tuple[str, str]]]:
     return json_topics, foxglove
 
 
+def doc_descriptions() -> dict[str, str]:
+    """From the page's "What each message is": schema name -> its description."""
+    out = {}
+    for line in DOC.read_text().splitlines():
+        cells = [c.strip().strip("`") for c in line.split("|")[1:-1]] if line.startswith("| `uvms.") else []
+        if len(cells) == 2:
+            out[cells[0]] = cells[1]
+    return out
+
+
 def file_channels(path) -> dict[str, tuple[str, str, str, bytes]]:
     """topic -> (schema name, message encoding, schema encoding, schema data), by mcap's reader."""
     with open(path, "rb") as f:
@@ -100,6 +110,7 @@ def check_json_topic(channels, topic: str, spec: dict, n: int, n_thr: int):
     name, msg_enc, sc_enc, data = channels[topic]
     assert (name, msg_enc, sc_enc) == (spec["schema"], "json", "jsonschema"), topic
     schema = json.loads(data)
+    assert schema["description"] == doc_descriptions()[spec["schema"]], topic
     assert schema["required"] == [f for f, _, _ in spec["fields"]], topic  # the same fields, in order
     for fld, length, unit in spec["fields"]:
         prop = schema["properties"][fld]
@@ -113,6 +124,7 @@ def check_json_topic(channels, topic: str, spec: dict, n: int, n_thr: int):
 
 def test_the_page_lists_every_topic_it_should():
     json_topics, foxglove = doc_tables()
+    assert set(doc_descriptions()) == {spec["schema"] for spec in json_topics.values()}
     assert set(json_topics) == {"/state", "/reference", "/effort", "/error", "/timing", "/mpc", "/plan/state",
                                 "/plan/effort", "/plan/end_effector", "/plan/solver"}
     assert set(foxglove) == {"/tf", "/scene/robot", "/scene/path", "/robot_description"}
