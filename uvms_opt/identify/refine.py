@@ -252,6 +252,7 @@ class _Shooting:
             out = acc(x0, S0, U, ca.repmat(th, 1, n), ca.repmat(ca.DM(seg.logs.current), 1, n))
             one = ca.Function("oe_one", [x0, S0, U, th], [out[2], out[3]])
             self.fns.append(one.map(seg.count, "thread", 2))
+        self.quats = [_quaternion_of_angles(seg.count) for seg in self.segments]
 
     def initial_states(self) -> list[np.ndarray]:
         """The segments' logged initial states (count, 9) per run (and the prior's empty one)."""
@@ -264,9 +265,9 @@ class _Shooting:
         full = self.theta_full.copy()
         full[self.columns] = theta
         out = []
-        for seg, fn, xf in zip(self.segments, self.fns, states):
+        for seg, fn, quat_of, xf in zip(self.segments, self.fns, self.quats, states):
             c, L, sps, d = seg.count, seg.L, seg.sps, NX + self.p
-            quat, dquat = (np.array(v) for v in _quaternion_of_angles(c)(xf[:, 6:9].T))  # (4, c), (4, 3 c)
+            quat, dquat = (np.array(v) for v in quat_of(xf[:, 6:9].T))  # (4, c), (4, 3 c)
             x0 = np.vstack([seg.position.T, quat, xf[:, 0:6].T])  # 13 x count
             S0 = np.zeros((c, 13, d))
             S0[:, 7:13, 0:6] = np.eye(6)
