@@ -1,6 +1,6 @@
 """Robust convergence of the planner from its default guess (issue 16, item 3): tight goal
 tolerances (a homotopy on the tolerance), a keep-out box across the whole straight path (a
-guess bent around it), free final time."""
+guess bent around it), free final time, the energy objective (exact |power| by slacks)."""
 from __future__ import annotations
 
 from dataclasses import replace
@@ -89,3 +89,65 @@ def test_guess_goes_around_a_sphere_on_the_straight_path(problem):
     X, _ = pl.initial_guess()
     assert pl._clearance(X[:, :6 + pl.n]).min() >= CLEARANCE_MARGIN
     assert np.linalg.norm(X[:, :3] - ko.center, axis=1).min() >= ko.radius + pl.s.vehicle_radius
+
+
+def _energy_by_hand(plan, B, h):
+    """∫ Σ |f_i (B^T nu)_i| + |tau_k qdot_k| dt with each interval's controls at its first knot
+    (numpy, from the plan's arrays only)."""
+    nu, qd = plan.zeta[:-1, :6], plan.zeta[:-1, 6:]
+    return h * float(np.sum(np.abs(plan.thrust * (nu @ B))) + np.sum(np.abs(plan.joint_torque * qd)))
+
+
+def test_energy_slacks_are_the_exact_absolute_power(problem):
+    """The energy objective's stage cost: the slacks enter linearly, the power of each thruster
+    is its thrust times its axis speed (B^T nu) and of each joint torque times rate, the slack
+    rows are s - p and s + p, and without an energy weight the NLP has no slacks."""
+    from uvms_opt.dynamics.actuation import ThrusterActuation
+    from uvms_opt.planning.cost import VELOCITY_REGULARISATION, StageCost
+
+    act, n = ThrusterActuation.from_problem(problem), problem.model.n_joints
+    ident = lambda x: x  # noqa: E731  (the body formulation: NLP state = physical state)
+    c = StageCost({"effort": 0.0, "energy": 2.0, "time": 0.0}, act, n, ident)
+    assert c.n_slack == act.n_thrusters + n
+    rng = np.random.default_rng(3)
+    x, u = rng.normal(size=12 + 2 * n), rng.normal(size=act.n_thrusters + n) * 10
+    p = np.r_[u[:act.n_thrusters] * (act.B.T @ x[6 + n:12 + n]), u[act.n_thrusters:] * x[12 + n:]]
+    assert np.allclose(np.array(c.power(x, u)).ravel(), p, rtol=1e-14, atol=0)
+    s = np.abs(p) + rng.uniform(size=p.size)
+    reg = VELOCITY_REGULARISATION * np.sum(x[6 + n:] ** 2)
+    assert float(c.cost(x, u, s, 0.3)) == pytest.approx(0.3 * (2.0 * s.sum() + reg), rel=1e-14)
+    assert np.allclose(np.array(c.slack(x, u, s)).ravel(), np.r_[s - p, s + p], rtol=1e-14, atol=0)
+    assert np.allclose(c.slack_guess(x, u), np.abs(p), rtol=1e-14)
+    effort = StageCost({"effort": 1.0, "energy": 0.0, "time": 0.0}, act, n, ident)
+    assert effort.n_slack == 0 and effort.slack_guess(x, u).size == 0
+    pl = Planner(problem, settings=replace(problem.plan, compile=False))
+    assert pl.opti.nx == (problem.plan.knots + 1) * pl.nx + problem.plan.knots * (pl.nu + pl.transcription.nw)
+
+
+@pytest.mark.slow  # two cold solves (50 knots) and a warm one
+def test_energy_objective_converges_from_the_default_guess(problem):
+    """Before the slacks the smoothed |power| (eps 1e-3 W) did not converge in 2 x 500
+    iterations.  Now both phases converge in under 300, the objective is the exact energy
+    recomputed from the plan's arrays (plus the velocity regularisation) to within the
+    constraint violation, it is below the energy
+    of the effort-optimal plan, and a warm re-solve takes at most 2 iterations."""
+    from uvms_opt.planning.cost import VELOCITY_REGULARISATION
+
+    s = replace(problem.plan, objective="energy")
+    pl = Planner(problem, settings=s)
+    plan = pl.solve()
+    st = plan.stats
+    assert plan.converged and all(ph["converged"] for ph in st["phases"]), st["phases"]
+    assert st["iterations"] < 300, st["iterations"]
+    assert st["max_constraint_violation"] < 1e-8
+    h = s.horizon / s.knots
+    energy = _energy_by_hand(plan, pl.B, h)
+    reg = h * VELOCITY_REGULARISATION * float(np.sum(plan.zeta[:-1] ** 2))
+    # each slack is at least |power| - the largest violation (ipopt relaxes bounds by 1e-8), and
+    # at most |power| + a complementarity gap
+    below = h * s.knots * pl.cost.n_slack * st["max_constraint_violation"]
+    assert energy + reg - below <= st["objective"] <= (energy + reg) * (1 + 1e-6), (st["objective"], energy + reg)
+    effort_plan = Planner(problem).solve()
+    assert energy < 0.2 * _energy_by_hand(effort_plan, pl.B, h)  # 0.57 J against 7.24 J
+    warm = pl.solve(warm_start=plan)
+    assert warm.stats["iterations"] <= 2 and warm.stats["objective"] == pytest.approx(st["objective"], rel=1e-6)

@@ -111,7 +111,7 @@ class _CrocoddylPlan:
         import crocoddyl
         import pinocchio as pin
 
-        from uvms_opt.planning.planner import VELOCITY_REGULARISATION
+        from uvms_opt.planning.cost import VELOCITY_REGULARISATION
         from uvms_opt.testing.oracle import frame_placement, pinocchio_model, rpy_rotation
 
         s, self.n = planner.s, planner.n

@@ -47,6 +47,7 @@ from uvms_opt.dynamics.backend import NUMPY
 from uvms_opt.dynamics.codegen import compile_functions, with_derivatives
 from uvms_opt.errors import ProblemError
 from uvms_opt.ocp.constraints import ConstraintGroups, PathConstraints, ball
+from uvms_opt.planning.cost import StageCost
 from uvms_opt.planning.formulation import make_formulation
 from uvms_opt.planning.goal import Goal
 from uvms_opt.planning.guess import detour, straight_line
@@ -58,14 +59,14 @@ __all__ = ["Planner", "Plan", "PlanFailed", "HYBRID", "HYBRID_TOLERANCE"]
 #: ``[plan] solver`` of the two-phase solve, and the tolerance of its fatrop phase
 HYBRID = "fatrop+ipopt"
 HYBRID_TOLERANCE = 1e-5
-#: W: the energy objective's smooth |power|, sqrt(p^2 + eps^2) - eps (|p| is not differentiable at 0)
-POWER_EPS = 1e-3
-#: weight of the small regularisation of the velocities zeta: removes flat directions
-VELOCITY_REGULARISATION = 1e-2
 #: warm re-solves: barrier parameter floor and bound push / fraction (the previous solution
 #: lies on its active bounds; the solvers' defaults would push it off them)
 WARM_MU_MIN = 1e-9
 WARM_BOUND_PUSH = 1e-9
+#: ipopt's barrier update with the energy slacks: their many complementarity pairs, degenerate where
+#: a power is 0, make the monotone update stall (the default plan's ipopt phase: 159 iterations,
+#: adaptive 22)
+SLACK_MU_STRATEGY = "adaptive"
 #: solver print level with ``verbose`` (fatrop's and ipopt's iteration log)
 VERBOSE_PRINT_LEVEL = 5
 #: the violation report lists constraint groups violated by more than this
@@ -141,8 +142,6 @@ class Planner:
     def _build_functions(self):
         m, s, n = self.model, self.s, self.n
         x = ca.SX.sym("x", self.nphys)  # in the formulation's coordinates
-        u = ca.SX.sym("u", self.nu)
-        h = ca.SX.sym("h")
         self.formulation = make_formulation(s.formulation, m, s.current)
         self.transcription = make_transcription(s, self.formulation, self.actuation)
         xb = self.formulation.body_state(x)  # [eta; q; zeta]: costs and path constraints
@@ -155,7 +154,8 @@ class Planner:
                                                               if rows else ca.SX(0, 1)], ["x"], ["g"])
         self._path_rows = [(label, e.numel(), lo, hi) for label, e, lo, hi in rows]
         self.weights = s.weights or {k: (1.0 if k == s.objective else 0.0) for k in ("effort", "energy", "time")}
-        self.L = self._stage_cost(x, xb, u, h)
+        self.cost = StageCost(self.weights, self.actuation, n, self.formulation.body_state)
+        self.L, self._slack_fn = self.cost.cost, self.cost.slack
         # the initial guess's inverse dynamics at every knot in one call (the numpy model takes
         # 4 ms a knot)
         zd = ca.SX.sym("zd", self.nv)
@@ -165,20 +165,6 @@ class Planner:
         self.compile_reason = "not requested"
         if s.compile:
             self._compile_stage_functions()
-
-    def _stage_cost(self, x, xb, u, h) -> ca.Function:
-        """``h`` times the weighted stage cost on the NLP state ``x`` (its physical state
-        ``xb = [eta; q; zeta]``): effort (squares of the controls over their scale), energy
-        (smooth ``|power|`` of thrusters and joints) and a small regularisation of ``zeta``."""
-        n, nt, w = self.n, self.n_thr, self.weights
-        effort = ca.sumsqr(u / ca.DM(self.actuation.u_scale))
-        speed = ca.DM(self.B).T @ xb[6 + n:12 + n]  # each thruster's speed along its axis, m/s
-        eps = POWER_EPS
-        power = ca.sum1(ca.sqrt((u[:nt] * speed) ** 2 + eps**2) - eps) \
-            + ca.sum1(ca.sqrt((u[nt:] * xb[12 + n:]) ** 2 + eps**2) - eps)
-        reg = VELOCITY_REGULARISATION * ca.sumsqr(xb[6 + n:])
-        return ca.Function("stage_cost", [x, u, h], [h * (w["effort"] * effort + w["energy"] * power + reg)],
-                           ["x", "u", "h"], ["cost"])
 
     def _compile_stage_functions(self):
         """The per-knot functions (the transcription's, path constraints, stage cost) with their
@@ -195,8 +181,8 @@ class Planner:
             return
         # the small problem-specific functions apart from the transcription's library (at the
         # formulation's level too: the earth-fixed ones, through J^-1, take 18 s at -O1)
-        libs = libs + [("uvms_plan_stage", [self.L] + ([self._path_fn] if self._path_rows else []),
-                        self.formulation.compile_optimize)]
+        libs = libs + [("uvms_plan_stage", [self.L] + ([self._path_fn] if self._path_rows else [])
+                        + ([self._slack_fn] if self.cost.n_slack else []), self.formulation.compile_optimize)]
         loaded, reasons = {}, []
         for tag, fns, optimize in libs:
             got, ok, reason = compile_functions([g for f in fns for g in with_derivatives(f)], tag, optimize=optimize)
@@ -211,6 +197,8 @@ class Planner:
         self.L = loaded[self.L.name()]
         if self._path_rows:
             self._path_fn = loaded[self._path_fn.name()]
+        if self.cost.n_slack:
+            self._slack_fn = loaded[self._slack_fn.name()]
 
     # ------------------------------------------------------------------ NLP
     def _build_nlp(self):
@@ -218,7 +206,8 @@ class Planner:
         opti = self.opti = ca.Opti()
         X, U = [opti.variable(self.nx)], []
         for _ in range(N):
-            U.append(opti.variable(self.nu + self.transcription.nw))  # controls, then the stage variables
+            # controls, then the transcription's stage variables, then the energy slacks
+            U.append(opti.variable(self.nu + self.transcription.nw + self.cost.n_slack))
             X.append(opti.variable(self.nx))
         self.X, self.U = X, U
         self.x0 = opti.parameter(self.nphys)
@@ -249,7 +238,8 @@ class Planner:
         s, X, U, tr, con = self.s, self.X, self.U, self.transcription, self.constraints
         xk = X[k][:self.nphys]
         h = (X[k][-1] if s.free_time else s.horizon) / s.knots
-        uk, wk = U[k][:self.nu], U[k][self.nu:]
+        nw = self.transcription.nw
+        uk, wk, sk = U[k][:self.nu], U[k][self.nu:self.nu + nw], U[k][self.nu + nw:]
         # one gap constraint defines all of x_{k+1} (fatrop's structure detection needs it)
         nxt = tr.end_state(xk, wk, uk, h)
         self.opti.subject_to(X[k + 1] == (ca.vertcat(nxt, X[k][-1]) if s.free_time else nxt))
@@ -263,9 +253,11 @@ class Planner:
         else:
             self._path(k, X[k])
         con.add(f"thrust and joint torque (interval {k})", uk, self.lb_u, self.ub_u)
+        if self.cost.n_slack:
+            con.add(f"energy slacks bound |power| (interval {k})", self._slack_fn(xk, uk, sk), 0.0, ca.inf)
         if k in wp_knots:
             con.add(*self.waypoint_constraint(xk, wp_knots[k]))
-        return self.L(xk, uk, h)
+        return self.L(xk, uk, sk, h)
 
     def _path(self, k: int, x):
         """The path constraints at knot ``k`` (one call of the per-knot function), by label."""
@@ -288,6 +280,8 @@ class Planner:
                 fo.update(mu_init=mu, bound_push=push, bound_frac=push)
             return {**common, "structure_detection": "auto", "fatrop": fo}
         io = {"print_level": level, "sb": "yes", "tol": tol, "max_iter": s.max_iterations, "acceptable_iter": 0}
+        if self.cost.n_slack:
+            io["mu_strategy"] = SLACK_MU_STRATEGY
         if warm:
             io.update(warm_start_init_point="yes", mu_init=mu, warm_start_bound_push=push,
                       warm_start_bound_frac=push, warm_start_mult_bound_push=push,
@@ -437,7 +431,7 @@ class Planner:
                 opti.set_initial(self.X[k], Xg[k])
             for k in range(N):
                 w = self.transcription.guess(Xg[k, :self.nphys], Xg[k + 1, :self.nphys])
-                opti.set_initial(self.U[k], np.r_[Ug[k], w])
+                opti.set_initial(self.U[k], np.r_[Ug[k], w, self.cost.slack_guess(Xg[k, :self.nphys], Ug[k])])
             opti.set_initial(opti.lam_g, np.zeros(opti.ng))
         if progress is not None:
             opti.callback(lambda i: progress(i))
@@ -482,8 +476,9 @@ class Planner:
         viol = self.constraints.violations(val)
         max_viol = viol[0][1] if viol else 0.0
         # the dynamics: the RK4 step (multiple shooting) or the collocation residuals
-        gaps = max(self.transcription.defect(Xv[k, :nphys], UWv[k][self.nu:], Uv[k], T / N, Xv[k + 1, :nphys])
-                   for k in range(N))
+        nw = self.transcription.nw
+        gaps = max(self.transcription.defect(Xv[k, :nphys], UWv[k][self.nu:self.nu + nw], Uv[k], T / N,
+                                             Xv[k + 1, :nphys]) for k in range(N))
         max_viol = max(max_viol, gaps)
         fe = float(np.linalg.norm(ee[-1] - s.goal_end_effector)) if s.goal_end_effector is not None else float("nan")
         stats = {"status": self._status(solver, st), "converged": bool(st.get("success", False)), "solver": solver,
