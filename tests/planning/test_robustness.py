@@ -9,12 +9,9 @@ import numpy as np
 import pytest
 
 import uvms_opt
-from uvms_opt.config.plan import KeepOutBox
+from uvms_opt.jobs.bench_robust import BOX, CASES, case_settings, format_robustness
 from uvms_opt.planning.guess import CLEARANCE_MARGIN
 from uvms_opt.planning.planner import Planner
-
-#: a box on the straight path of the default plan, from 0.7 m to 1.3 m of its 2 m
-BOX = KeepOutBox(np.array([1.0, 0.0, 0.3]), np.array([0.3, 0.3, 0.3]))
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +44,8 @@ def test_tight_goal_tolerances_cost_at_most_half_again_the_iterations(problem):
     at most 1.5 times the iterations of the default plan, the tight goal met."""
     s = problem.plan
     default = Planner(problem).solve()
-    tight_s = replace(s, goal_eta_tolerance=np.full(6, 1e-5), goal_end_effector_tolerance=1e-5)
+    tight_s = case_settings(s, "tight_tolerances")
+    assert np.all(tight_s.goal_eta_tolerance == 1e-5) and tight_s.goal_end_effector_tolerance == 1e-5
     pl = Planner(problem, settings=tight_s)
     assert pl.goal.loosened and not Planner(problem, settings=replace(s, compile=False)).goal.loosened
     tight = pl.solve()
@@ -64,7 +62,7 @@ def test_tight_goal_tolerances_cost_at_most_half_again_the_iterations(problem):
 def test_a_box_across_the_whole_straight_path_converges_from_the_default_guess(problem):
     """From the straight-line guess ipopt took 351 iterations after fatrop failed; from the
     guess bent around the box both phases converge, in under 100 iterations."""
-    p = replace(problem, plan=replace(problem.plan, keep_out_box=(BOX,)))
+    p = replace(problem, plan=case_settings(problem.plan, "box_across_path"))
     plan = Planner(p).solve()
     assert plan.converged and plan.stats["max_constraint_violation"] < 1e-6
     assert all(ph["converged"] for ph in plan.stats["phases"])
@@ -74,8 +72,8 @@ def test_a_box_across_the_whole_straight_path_converges_from_the_default_guess(p
 
 @pytest.mark.slow  # a cold solve (50 knots)
 def test_free_final_time_converges_from_the_default_guess(problem):
-    s = replace(problem.plan, free_time=True, min_horizon=1.0, max_horizon=20.0,
-                weights={"effort": 1.0, "energy": 0.0, "time": 0.05})
+    s = case_settings(problem.plan, "free_time")
+    assert s.free_time and s.weights["time"] == 0.05
     plan = Planner(problem, settings=s).solve()
     assert plan.converged and plan.stats["iterations"] < 60, plan.stats["iterations"]
     assert 1.0 < plan.horizon < problem.plan.horizon
@@ -133,7 +131,8 @@ def test_energy_objective_converges_from_the_default_guess(problem):
     of the effort-optimal plan, and a warm re-solve takes at most 2 iterations."""
     from uvms_opt.planning.cost import VELOCITY_REGULARISATION
 
-    s = replace(problem.plan, objective="energy")
+    s = case_settings(problem.plan, "energy")
+    assert s.objective == "energy" and s.weights is None
     pl = Planner(problem, settings=s)
     plan = pl.solve()
     st = plan.stats
@@ -151,3 +150,21 @@ def test_energy_objective_converges_from_the_default_guess(problem):
     assert energy < 0.2 * _energy_by_hand(effort_plan, pl.B, h)  # 0.57 J against 7.24 J
     warm = pl.solve(warm_start=plan)
     assert warm.stats["iterations"] <= 2 and warm.stats["objective"] == pytest.approx(st["objective"], rel=1e-6)
+
+
+def test_robustness_report_lines():
+    """The bench's report names every case, its phases and its ratio to the default plan; an
+    unknown case is refused by name."""
+    phases = [{"solver": "fatrop", "iterations": 30, "converged": True},
+              {"solver": "ipopt", "iterations": 9, "converged": False}]
+    r = {"default": {"iterations": 26, "solve_time_s": 1.0, "objective": 0.1, "converged": True, "status": "ok",
+                     "phases": []}}
+    r.update({k: {"iterations": 39, "solve_time_s": 2.0, "objective": 0.2, "converged": k != "energy",
+                  "status": "Maximum_Iterations_Exceeded", "phases": phases} for k in CASES})
+    text = format_robustness(r)
+    for what in CASES.values():
+        assert what in text
+    assert "39 it (fatrop 30 + ipopt 9 (failed); 1.5x the default)" in text
+    assert text.count("did not converge (Maximum_Iterations_Exceeded)") == 1
+    with pytest.raises(KeyError, match="no robustness case 'x'"):
+        case_settings(uvms_opt.load_problem().plan, "x")

@@ -13,6 +13,7 @@ import time
 import numpy as np
 
 from uvms_opt.jobs.bench_crocoddyl import GOAL_WEIGHT, REPLAN_OFFSET, crocoddyl_reference
+from uvms_opt.jobs.bench_robust import format_robustness, robustness_benchmarks
 
 __all__ = ["plan_benchmarks", "fatrop_reference", "format_plan_benchmarks", "format_crocoddyl_reference"]
 
@@ -28,14 +29,15 @@ def _cases(knots, solvers, formulations, default_solver):
 
 def plan_benchmarks(problem, knots=(50, 100), solvers=("fatrop", "ipopt", "fatrop+ipopt"),
                     formulations=("body", "earth_fixed"), repeats: int = 3, crocoddyl: bool = True,
-                    progress=None) -> dict:
+                    robustness: bool = True, progress=None) -> dict:
     """Per solver and number of knots (body formulation), and per further formulation with
     the problem's solver: setup (NLP construction, compiling or loading the per-knot
     derivatives, the solver's first build), the cold solve (from the Ruckig guess, solver
     built), the warm re-solve of the same problem (previous primal and dual, small barrier
     parameter) and the warm re-plan from a start moved by 2 cm and 0.01 rad (the vehicle has
     drifted).  Medians of ``repeats`` solves each.  With ``crocoddyl``, key ``"crocoddyl"``:
-    :func:`~uvms_opt.jobs.bench_crocoddyl.crocoddyl_reference`.  Slow: minutes."""
+    :func:`~uvms_opt.jobs.bench_crocoddyl.crocoddyl_reference`; with ``robustness``, key
+    ``"robustness"``: :func:`~uvms_opt.jobs.bench_robust.robustness_benchmarks`.  Slow: minutes."""
     from dataclasses import replace
 
     from uvms_opt.planning.plan import PlanFailed
@@ -81,6 +83,8 @@ def plan_benchmarks(problem, knots=(50, 100), solvers=("fatrop", "ipopt", "fatro
         out[key] = row
     if crocoddyl:
         out["crocoddyl"] = crocoddyl_reference(problem, repeats=repeats, progress=say)
+    if robustness:
+        out["robustness"] = robustness_benchmarks(problem, progress=say)
     return out
 
 
@@ -128,7 +132,7 @@ def format_plan_benchmarks(r: dict) -> str:
              "2 cm / 0.01 rad"]
     w = max([18] + [len(k) for k in r])  # the label column
     for k, v in r.items():
-        if k == "crocoddyl":
+        if k in ("crocoddyl", "robustness"):
             continue
         if v.get("converged"):
             lines.append(f"  {k:<{w}} first {v['first_solve_s']:6.1f} s, cold {v['cold_s']:6.3f} s "
@@ -149,6 +153,8 @@ def format_plan_benchmarks(r: dict) -> str:
             lines.append(f"  {k:<{w}} did not converge ({v['status']}) after {v['first_solve_s']:.1f} s")
     if "crocoddyl" in r:
         lines.append(format_crocoddyl_reference(r["crocoddyl"]))
+    if "robustness" in r:
+        lines.append(format_robustness(r["robustness"]))
     return "\n".join(lines)
 
 
