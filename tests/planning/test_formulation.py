@@ -123,9 +123,22 @@ def _assert_same_optimum(plans, obj_rel, pos, ang):
     assert np.abs(a.end_effector - b.end_effector).max() < pos
 
 
+@pytest.fixture(scope="module")
+def default_plans(problem):
+    """The default plan in both formulations (two cold solves, 50 knots)."""
+    return _both(problem, problem.plan)
+
+
+def _gaps(plans):
+    """(objective relative, vehicle position m, joints rad) between the two formulations."""
+    (_, a), (_, b) = plans["body"], plans["earth_fixed"]
+    return (abs(a.stats["objective"] - b.stats["objective"]) / a.stats["objective"],
+            np.abs(a.eta[:, :3] - b.eta[:, :3]).max(), np.abs(a.q - b.q).max())
+
+
 @pytest.mark.slow  # two cold solves of the default plan (50 knots) and a warm one
-def test_earth_fixed_and_body_reach_the_same_optimum_on_the_default_plan(problem):
-    plans = _both(problem, problem.plan)
+def test_earth_fixed_and_body_reach_the_same_optimum_on_the_default_plan(problem, default_plans):
+    plans = default_plans
     _assert_same_optimum(plans, 1e-3, 5e-3, 0.01)
     pl, plan = plans["earth_fixed"]
     s = problem.plan
@@ -151,3 +164,18 @@ def test_earth_fixed_and_body_reach_the_same_optimum_on_a_second_plan(problem):
     goal = s.goal_eta + np.array([-0.5, 0.3, 0.0, 0.0, 0.0, 0.0])
     second = replace(s, horizon=8.0, goal_eta=goal, goal_end_effector=s.goal_end_effector + goal[:3] - s.goal_eta[:3])
     _assert_same_optimum(_both(problem, second), 1e-3, 5e-3, 0.01)
+
+
+@pytest.mark.slow  # two cold solves at 100 knots (and the 50-knot pair of the fixture)
+def test_the_formulations_gap_falls_at_the_schemes_order_as_the_knots_double(problem, default_plans):
+    """The two plans are one continuous optimum discretised in two sets of coordinates: their gap
+    is the discretisation error, which Radau IIA of degree 2 (order 3 at the knots) divides by
+    about 2^3 = 8 when the intervals halve.  Measured: objective 2.4e-4 -> 3.3e-5 (7.1x),
+    vehicle position 0.57 -> 0.10 mm (5.5x), joints 8.3e-3 -> 1.3e-3 rad (6.5x).  A gap from
+    a modelling difference between the forms would not fall."""
+    assert problem.plan.collocation_scheme == "radau" and problem.plan.collocation_degree == 2
+    coarse = _gaps(default_plans)
+    fine = _gaps(_both(problem, replace(problem.plan, knots=2 * problem.plan.knots)))
+    ratios = [c / f for c, f in zip(coarse, fine)]
+    assert min(ratios) > 4.0, (coarse, fine)  # first order would give 2, second 4
+    assert fine[0] < 5e-5, fine
