@@ -74,7 +74,7 @@ def cmd_identify(args) -> int:
         params = parameters.select(problem, args.params)
         gains = any(p.group == "thruster_gain" for p in params)
         mapping = None if args.mapping is None else load_bag_mapping(args.mapping)
-        say = status_line(not args.json)
+        say = status_line("identify")
         runs = []
         for path in args.runs:
             if mapping is None and Path(path).is_dir():

@@ -91,7 +91,7 @@ def cmd_bench(args) -> int:
     from uvms_opt.jobs import bench
 
     problem = load_problem(args.problem)
-    say = status_line(not args.json)
+    say = status_line("bench")
     r = {"model": bench.model_benchmarks(problem, progress=say, quick=args.quick)}
     r["closed_loop"] = bench.closed_loop_benchmarks(problem, duration=0.5 if args.quick else 5.0, progress=say)
     say("allocation")

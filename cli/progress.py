@@ -62,10 +62,14 @@ class Progress:
             self._shown = False
 
 
-def status_line(enabled: bool):
-    """A one-line status printer on stderr when it is a terminal."""
-    if not (enabled and sys.stderr.isatty()):
-        return lambda msg: None
+def status_line(label: str):
+    """A status printer on stderr for long work made of named steps (``say("step")``): on a
+    terminal one line rewritten in place, off it a plain ``label: step`` line at most every
+    ``UVMS_OPT_PROGRESS_S`` seconds (:class:`Progress`), so that logs of a batch job show where
+    it is too."""
+    if not sys.stderr.isatty():
+        p = Progress(label)
+        return p
 
     def say(msg: str):
         sys.stderr.write(f"\r\033[K... {msg}")

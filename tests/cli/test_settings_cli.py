@@ -177,3 +177,21 @@ def test_version(capsys):
     with pytest.raises(SystemExit) as e:
         main(["--version"])
     assert e.value.code == 0 and capsys.readouterr().out.strip() == f"uvms-opt {uvms_opt.__version__}"
+
+
+def test_named_steps_are_shown_off_a_terminal(capsys, monkeypatch):
+    """bench's and identify's steps (``status_line``) off a terminal: plain ``label: step``
+    lines on stderr (every UVMS_OPT_PROGRESS_S seconds), nothing on stdout; throttled by the
+    period."""
+    from uvms_opt.cli.progress import status_line
+
+    monkeypatch.setenv("UVMS_OPT_PROGRESS_S", "0")
+    say = status_line("bench")
+    say("model")
+    say("plan, fatrop, N = 50, body")
+    out = capsys.readouterr()
+    assert out.err.splitlines() == ["bench: model", "bench: plan, fatrop, N = 50, body"] and out.out == ""
+    monkeypatch.setenv("UVMS_OPT_PROGRESS_S", "3600")
+    say = status_line("bench")
+    say("model")
+    assert capsys.readouterr().err == ""  # the first line comes one period after the start
