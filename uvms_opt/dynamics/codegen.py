@@ -10,7 +10,13 @@ C with CasADi's code generator, compiles them with the system C compiler (``$CC`
 ``gcc`` or ``cc``) and loads them with ``casadi.external``.  The shared object is cached under
 ``$UVMS_OPT_CACHE`` (default ``~/.cache/uvms_opt``) by a hash of the generated C source, the
 CasADi version, the machine and the flags, so any change gives a new file; the SHA-256 of
-each library is recorded beside it (``<name>.so.sha256``).  The cache heals: a cached library
+each library is recorded beside it (``<name>.so.sha256``).  Generating the C source only to
+hash it costs more than loading the library (0.7 s of the planner's 1 s set-up, derivatives
+included), so a second key is kept beside it: ``<tag>_<fingerprint>.key`` maps a fingerprint
+of the functions themselves (their serialised expression graphs, the source of the
+``derive`` step, the CasADi version, the machine and the flags; milliseconds to compute) to
+the library and the names in it, and a hit loads the library without generating anything.
+The cache heals: a cached library
 that does not match its recorded hash or fails to load is rebuilt in place (atomically, so
 processes healing at once are safe), with one WARNING on the ``"uvms_opt"`` logger.  Without
 a working compiler the interpreted functions are returned instead (about 100 times slower)
@@ -28,6 +34,8 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import inspect
+import json
 import logging
 import os
 import platform
@@ -85,11 +93,13 @@ def _compiler() -> str | None:
     return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
 
 
-def compile_functions(functions: list[ca.Function], tag: str,
-                      optimize: str = "-O3") -> tuple[dict[str, ca.Function], bool, str]:
+def compile_functions(functions: list[ca.Function], tag: str, optimize: str = "-O3",
+                      derive=None) -> tuple[dict[str, ca.Function], bool, str]:
     """Generate, compile (or reuse from the cache) and load ``functions``.  ``optimize``: the
     compiler's optimisation flag (``-O1`` compiles the large derivative functions of the planner
-    six times faster than ``-O3``, and they run no slower).
+    six times faster than ``-O3``, and they run no slower).  ``derive``: a function from one of
+    ``functions`` to the list of functions to compile for it (e.g. :func:`with_derivatives`),
+    called only when the library is not found by its fingerprint.
 
     Returns ``(by_name, compiled, reason)`` (``reason``: the library's path when compiled).  A
     cached library that does not match its recorded SHA-256 or fails to load is rebuilt, with
@@ -98,6 +108,20 @@ def compile_functions(functions: list[ca.Function], tag: str,
     logged (WARNING, logger ``"uvms_opt"``) the first time it happens for this ``tag``.
     """
     flags = [optimize if f == "-O3" else f for f in _CFLAGS]
+    fingerprint = _fingerprint(functions, derive, flags)
+    hit = _by_fingerprint(tag, fingerprint)
+    if hit is not None:
+        return hit
+    if derive is not None:
+        functions = [g for f in functions for g in derive(f)]
+    got = _compile(functions, tag, flags)
+    if got[1] and fingerprint is not None:
+        _record_fingerprint(tag, fingerprint, Path(got[2]), list(got[0]))
+    return got
+
+
+def _compile(functions: list[ca.Function], tag: str, flags: list[str]) -> tuple[dict[str, ca.Function], bool, str]:
+    """:func:`compile_functions` by the hash of the generated C source."""
     interpreted = {f.name(): f for f in functions}
     cg = ca.CodeGenerator(f"{tag}.c", {"with_header": False})
     for f in functions:
@@ -125,6 +149,48 @@ def compile_functions(functions: list[ca.Function], tag: str,
         return _load(so, interpreted), True, str(so)
     except (OSError, RuntimeError) as e:
         return _fallback(interpreted, tag, f"{type(e).__name__}: {e}")
+
+
+def _fingerprint(functions: list[ca.Function], derive, flags: list[str]) -> str | None:
+    """A hash of what the library of ``functions`` is made from, or None if a function cannot
+    be serialised (then only the hash of the C source is used)."""
+    h = hashlib.sha256()
+    try:
+        for f in functions:
+            h.update(f.serialize().encode())
+        if derive is not None:
+            h.update(inspect.getsource(derive).encode())
+    except (RuntimeError, OSError, TypeError):
+        return None
+    version = ca.__version__  # type: ignore[attr-defined]  # set at import, absent from the stubs
+    h.update((version + platform.machine() + " ".join(flags)).encode())
+    return h.hexdigest()[:20]
+
+
+def _key_file(tag: str, fingerprint: str) -> Path:
+    return cache_dir() / f"{tag}_{fingerprint}.key"
+
+
+def _by_fingerprint(tag: str, fingerprint: str | None) -> tuple[dict[str, ca.Function], bool, str] | None:
+    """The library recorded for ``fingerprint``, loaded, if it is there, matches its recorded
+    SHA-256 and loads; else None (the caller takes the slow path, which also heals)."""
+    if fingerprint is None:
+        return None
+    try:
+        entry = json.loads(_key_file(tag, fingerprint).read_text())
+        so = cache_dir() / str(entry["library"])
+        names = [str(n) for n in entry["functions"]]
+        if so.name != entry["library"] or not so.exists() or _damage(so) is not None:
+            return None
+        return _load(so, names), True, str(so)
+    except (OSError, ValueError, KeyError, TypeError, RuntimeError):
+        return None
+
+
+def _record_fingerprint(tag: str, fingerprint: str, so: Path, names: list[str]) -> None:
+    """Record (atomically; best effort) that ``fingerprint`` is the library ``so`` with the
+    functions ``names``."""
+    _write_small_file(_key_file(tag, fingerprint), json.dumps({"library": so.name, "functions": names}))
 
 
 def compiled_c_library(src: str, tag: str) -> tuple[Path | None, str]:
@@ -185,14 +251,25 @@ def _record_hash(so: Path, digest: str | None = None) -> None:
     """Record the SHA-256 of ``so`` beside it (atomically; best effort: a read-only cache
     still serves its libraries, unverified)."""
     try:
-        fd, tmp = tempfile.mkstemp(dir=so.parent, prefix=f".{so.name}.", suffix=".tmp")
+        text = (digest or _sha256(so)) + "\n"
+    except OSError:
+        return
+    _write_small_file(_hash_file(so), text)
+
+
+def _write_small_file(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` in the cache atomically (a temporary file beside it, then
+    one rename; mode 0644 like the libraries, not mkstemp's 0600); best effort: nothing on
+    an ``OSError``."""
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     except OSError:
         return
     try:
         with os.fdopen(fd, "w") as fh:
-            fh.write((digest or _sha256(so)) + "\n")
-        os.chmod(tmp, 0o644)  # like the library beside it, not mkstemp's 0600
-        os.replace(tmp, _hash_file(so))
+            fh.write(text)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
     except OSError:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
@@ -225,10 +302,11 @@ def _build(src: str, tag: str, flags: list[str], so: Path) -> str | None:
     return None
 
 
-def _load(so: Path, interpreted: dict[str, ca.Function]) -> dict[str, ca.Function]:
-    """The functions of the library ``so`` (``RuntimeError`` if it does not load); records its
-    hash if none is (a library cached before hashes were recorded, now known to load)."""
-    loaded = {name: ca.external(name, str(so)) for name in interpreted}
+def _load(so: Path, names) -> dict[str, ca.Function]:
+    """The functions ``names`` (an iterable of names, e.g. a dict by name) of the library ``so``
+    (``RuntimeError`` if it does not load); records its hash if none is (a library cached
+    before hashes were recorded, now known to load)."""
+    loaded = {name: ca.external(name, str(so)) for name in names}
     if not _hash_file(so).exists():
         _record_hash(so)
     return loaded

@@ -185,7 +185,7 @@ class Planner:
                         + ([self._slack_fn] if self.cost.n_slack else []), self.formulation.compile_optimize)]
         loaded, reasons = {}, []
         for tag, fns, optimize in libs:
-            got, ok, reason = compile_functions([g for f in fns for g in with_derivatives(f)], tag, optimize=optimize)
+            got, ok, reason = compile_functions(fns, tag, optimize=optimize, derive=with_derivatives)
             reasons.append(reason)
             if not ok:
                 self.compile_reason = reason
