@@ -118,6 +118,13 @@ def test_energy_slacks_are_the_exact_absolute_power(problem):
     assert np.allclose(c.slack_guess(x, u), np.abs(p), rtol=1e-14)
     effort = StageCost({"effort": 1.0, "energy": 0.0, "time": 0.0}, act, n, ident)
     assert effort.n_slack == 0 and effort.slack_guess(x, u).size == 0
+    assert effort.slack(x, u, np.zeros(0)).shape == (0, 1)  # no rows
+    # both terms, weights below 1: effort is the squares of the controls over their scales
+    both = StageCost({"effort": 0.5, "energy": 0.25, "time": 0.0}, act, n, ident)
+    assert both.n_slack == act.n_thrusters + n
+    effort_by_hand = np.sum((u / act.u_scale) ** 2)
+    assert float(both.cost(x, u, s, 0.3)) == pytest.approx(0.3 * (0.5 * effort_by_hand + 0.25 * s.sum() + reg),
+                                                           rel=1e-14)
     pl = Planner(problem, settings=replace(problem.plan, compile=False))
     assert pl.opti.nx == (problem.plan.knots + 1) * pl.nx + problem.plan.knots * (pl.nu + pl.transcription.nw)
 

@@ -53,7 +53,6 @@ class StageCost:
     """
 
     def __init__(self, weights: dict, actuation, n_joints: int, body_state):
-        self.weights = weights
         nt, n = actuation.n_thrusters, int(n_joints)
         self.n_slack = nt + n if weights["energy"] > 0 else 0
         x = ca.SX.sym("x", 12 + 2 * n)
