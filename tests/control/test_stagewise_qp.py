@@ -44,11 +44,12 @@ def random_ocp(seed: int = 1, N: int = 5, nx: int = 3, nu: int = 2):
     return o
 
 
-def hpipm_qp(o, shim: bool = True, lg_mask: float = 1.0, **options) -> OcpQP:
+def hpipm_qp(o, shim: bool = True, lg_mask: float = 1.0, masks: dict | None = None, **options) -> OcpQP:
     """The OCP in an :class:`OcpQP` (``options``: its keywords, ``tol`` 1e-10 unless given),
     ``x_0`` eliminated into stage 0, solved; through the compiled one-call shim, or
     (``shim=False``) HPIPM's setters called one by one from Python; the general rows' lower sides
-    masked out with ``lg_mask = 0``."""
+    masked out with ``lg_mask = 0``, and any mask set to a value at every stage by ``masks``
+    (e.g. ``{"ubu_mask": 0.0}``).  ``solve()``'s result is checked against ``status``."""
     N, nx, nu = o["N"], o["nx"], o["nu"]
     qp = OcpQP([0] + [nx] * N, [nu] * N + [0], [0] + [1] * N, [nu] * N + [0], [0] + [1] * N,
                **{"tol": 1e-10, **options})
@@ -56,6 +57,8 @@ def hpipm_qp(o, shim: bool = True, lg_mask: float = 1.0, **options) -> OcpQP:
     if not shim:
         qp._fast = None
     qp.lg_mask[1:] = lg_mask
+    for name, value in (masks or {}).items():
+        getattr(qp, name)[:] = value
     for k in range(N + 1):
         Jx, Ju, r = o["Jx"][k], o["Ju"][k], o["r"][k]
         S = Ju.T @ Jx
@@ -72,7 +75,8 @@ def hpipm_qp(o, shim: bool = True, lg_mask: float = 1.0, **options) -> OcpQP:
         qp.Q[k], qp.q[k] = Jx.T @ Jx, Jx.T @ r
         qp.idxbx[k], qp.lbx[k], qp.ubx[k] = [1], o["lbx"][k], o["ubx"][k]
         qp.C[k], qp.lg[k], qp.ug[k] = o["C"][k].T, o["lg"][k], o["ug"][k]
-    qp.solve()
+    solved = qp.solve()
+    assert solved == (qp.status == 0) and qp.iterations > 0, (solved, qp.status, qp.iterations)
     return qp
 
 
@@ -125,6 +129,8 @@ def test_hpipm_equals_the_condensed_qp_and_its_active_set_kkt_system():
     U_py, X_py = hpipm_solution(o, shim=False)
     np.testing.assert_array_equal(U, U_py)  # the same solver on the same data
     np.testing.assert_array_equal(X, X_py)
+    a, b = hpipm_qp(o), hpipm_qp(o, shim=False)
+    assert (a.status, a.iterations) == (b.status, b.iterations) == (0, a.iterations)
     H, g, rows, _, _, _, _ = condensed(o)
     z, v, lo, hi, Xd = daqp_solution(o)
     assert np.abs(U.ravel() - z).max() < 1e-9
@@ -155,8 +161,28 @@ def test_a_side_far_away_or_masked_out_lets_hpipm_meet_the_active_set_exactly():
     assert np.sum(np.isclose(v, hi, atol=1e-9)[1::2]) >= 1, "an upper side of a general row active"
     mpc = dict(mode="balance", tol=1e-8, tol_comp=1e-12)
     assert hpipm_qp(o, **mpc).status == 1, "the far side holds the complementarity up"
+    limited = hpipm_qp(o, shim=False, **mpc)  # the same status through the setters called from Python
+    assert (limited.status, limited.iterations) == (1, 50)
     N = o["N"]
     for qp in (hpipm_qp(o, lg_mask=0.0, **mpc), hpipm_qp(o, lam_min=1e-30, **mpc)):
+        assert qp.status == 0
+        assert np.abs(qp.u[:N].ravel() - z).max() < 1e-9 and np.abs(qp.x[1:] - Xd[1:]).max() < 1e-9
+
+
+@pytest.mark.parametrize("side", ["lower", "upper"])
+def test_a_masked_side_is_dropped_at_every_stage(side):
+    """One side of every control bound, state bound and general row masked out, at every stage,
+    and set where it would make the QP infeasible if it held: HPIPM (shim and Python setters)
+    equals daqp with that side 1e20 away."""
+    o = random_ocp()
+    N, far = o["N"], 1e20
+    names = ("lbu", "lbx", "lg") if side == "lower" else ("ubu", "ubx", "ug")
+    other = {"lbu": "ubu", "lbx": "ubx", "lg": "ug", "ubu": "lbu", "ubx": "lbx", "ug": "lg"}
+    sign = -1.0 if side == "lower" else 1.0
+    z, _, _, _, Xd = daqp_solution({**o, **{n: o[n] + sign * far for n in names}})
+    cut = {**o, **{n: o[other[n]] - sign * 1.0 for n in names}}  # beyond the other side
+    for shim in (True, False):
+        qp = hpipm_qp(cut, shim=shim, masks={f"{n}_mask": 0.0 for n in names})
         assert qp.status == 0
         assert np.abs(qp.u[:N].ravel() - z).max() < 1e-9 and np.abs(qp.x[1:] - Xd[1:]).max() < 1e-9
 
