@@ -68,8 +68,7 @@ def status_line(label: str):
     ``UVMS_OPT_PROGRESS_S`` seconds (:class:`Progress`), so that logs of a batch job show where
     it is too."""
     if not sys.stderr.isatty():
-        p = Progress(label)
-        return p
+        return Progress(label)
 
     def say(msg: str):
         sys.stderr.write(f"\r\033[K... {msg}")

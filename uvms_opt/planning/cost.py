@@ -67,9 +67,8 @@ class StageCost:
                                  ["x", "u", "s"], ["g"])
         effort = ca.sumsqr(u / ca.DM(actuation.u_scale))
         reg = VELOCITY_REGULARISATION * ca.sumsqr(xb[6 + n:])
-        energy = ca.sum1(s) if self.n_slack else 0
-        self.cost = ca.Function("stage_cost", [x, u, s, h],
-                                [h * (weights["effort"] * effort + weights["energy"] * energy + reg)],
+        self.cost = ca.Function("stage_cost", [x, u, s, h],  # (no slacks: sum1 of nothing is 0)
+                                [h * (weights["effort"] * effort + weights["energy"] * ca.sum1(s) + reg)],
                                 ["x", "u", "s", "h"], ["cost"])
 
     def slack_guess(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
